@@ -1,0 +1,9 @@
+"""odoscope.host: flash-image format, decoding and analysis on the analyst's laptop.
+
+Imports without amaranth or cocotb.
+"""
+
+from .format import FormatError, Image, SessionHeader, read_image
+
+__version__ = "0.1.0"
+__all__ = ["FormatError", "Image", "SessionHeader", "__version__", "read_image"]

@@ -1,0 +1,762 @@
+"""The flash-image contract: session header, data pages and records, declared once.
+
+Every byte the gateware writes is declared here, in pure Python, and nowhere else.
+The numpy dtypes, the image writer and reader (this module), the golden model
+(:mod:`odoscope.sim.golden`) and the gateware's record and page packing
+(:mod:`odoscope.rtl`) are all derived from these declarations, so the writer and the
+decoder cannot drift apart. ``docs/format.md`` is generated from them
+(``python -m odoscope.host.format``).
+
+An image is a sequence of NAND pages of :data:`PAGE_SIZE` bytes: a main area of
+:data:`PAGE_DATA_SIZE` bytes followed by a spare area of :data:`PAGE_SPARE_SIZE`
+bytes (bad-block marker and ECC parity, see :data:`SPARE_LAYOUT`). A raw NAND dump
+and an image written by ``odoscope simulate`` have the same layout. All multi-byte
+fields are little-endian. The last four bytes of every main area hold the CRC-32
+(IEEE 802.3, as ``zlib.crc32``) of the bytes before them. A page whose main area is
+all ``FFh`` is erased (never written). Unused record slots are ``FFh``.
+
+Ref: Micron MT29F4G08ABADA datasheet, 2048+64 byte pages, 64 pages per block,
+     factory bad-block mark at column 2048 of page 0 or 1.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import enum
+import zlib
+from collections.abc import Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+__all__ = [
+    "DATA_MAGIC",
+    "DATA_PAGE_HEADER",
+    "FORMAT_VERSION",
+    "MAX_ODOMETERS",
+    "PAGES_PER_BLOCK",
+    "PAGE_DATA_SIZE",
+    "PAGE_SIZE",
+    "PAGE_SPARE_SIZE",
+    "SESSION_HEADER",
+    "SESSION_MAGIC",
+    "SPARE_LAYOUT",
+    "DecodeReport",
+    "Field",
+    "FormatError",
+    "Image",
+    "Layout",
+    "PageProblem",
+    "SessionHeader",
+    "Status",
+    "build_data_page",
+    "build_header_page",
+    "iter_record_chunks",
+    "pack_data_pages",
+    "read_image",
+    "record_layout",
+    "records_per_page",
+    "write_image",
+]
+
+FORMAT_VERSION = 1
+PAGE_DATA_SIZE = 2048
+PAGE_SPARE_SIZE = 64
+PAGE_SIZE = PAGE_DATA_SIZE + PAGE_SPARE_SIZE
+PAGES_PER_BLOCK = 64
+CRC_SIZE = 4
+MAX_ODOMETERS = 16
+
+SESSION_MAGIC = int.from_bytes(b"ODOS", "little")
+DATA_MAGIC = int.from_bytes(b"ODOD", "little")
+ERASED = 0xFF
+
+_KINDS = {
+    # kind: (numpy dtype, bytes, signed)
+    "u8": ("<u1", 1, False),
+    "u16": ("<u2", 2, False),
+    "u32": ("<u4", 4, False),
+    "u64": ("<u8", 8, False),
+    "i32": ("<i4", 4, True),
+    "f32": ("<f4", 4, False),
+}
+
+
+class FormatError(Exception):
+    """An image, or a part of one, that does not follow this format. The message names
+    the page and the cause and is meant to be shown to the user as it is."""
+
+
+@dataclass(frozen=True)
+class Field:
+    """One field of a layout: ``count`` consecutive little-endian values of ``kind``.
+
+    ``kind`` is one of ``u8 u16 u32 u64 i32 f32``; ``f32`` is an IEEE-754 single whose
+    raw bits are stored as they are (the gateware copies the IMU's bits unchanged).
+    """
+
+    name: str
+    kind: str
+    count: int = 1
+    doc: str = ""
+
+    def __post_init__(self) -> None:
+        if self.kind not in _KINDS:
+            raise ValueError(f"field {self.name!r}: unknown kind {self.kind!r}")
+        if self.count < 1:
+            raise ValueError(f"field {self.name!r}: count must be at least 1, not {self.count}")
+
+    @property
+    def item_size(self) -> int:
+        return _KINDS[self.kind][1]
+
+    @property
+    def size(self) -> int:
+        return self.item_size * self.count
+
+    @property
+    def signed(self) -> bool:
+        return _KINDS[self.kind][2]
+
+    @property
+    def bits(self) -> int:
+        """Width of one item in bits."""
+        return 8 * self.item_size
+
+
+@dataclass(frozen=True)
+class Layout:
+    """An ordered, packed (no implicit padding) sequence of fields."""
+
+    name: str
+    fields: tuple[Field, ...]
+
+    @property
+    def size(self) -> int:
+        return sum(f.size for f in self.fields)
+
+    def offsets(self) -> dict[str, int]:
+        """Byte offset of each field from the start of the layout."""
+        result, offset = {}, 0
+        for f in self.fields:
+            result[f.name] = offset
+            offset += f.size
+        return result
+
+    def field(self, name: str) -> Field:
+        for f in self.fields:
+            if f.name == name:
+                return f
+        raise KeyError(name)
+
+    @property
+    def dtype(self) -> np.dtype:
+        """The numpy structured dtype of this layout (packed, little-endian)."""
+        spec = []
+        for f in self.fields:
+            base = _KINDS[f.kind][0]
+            spec.append((f.name, base) if f.count == 1 else (f.name, base, (f.count,)))
+        dtype = np.dtype(spec)
+        assert dtype.itemsize == self.size
+        return dtype
+
+
+class Status(enum.IntFlag):
+    """Bits of a record's ``status`` field (meanings in :data:`STATUS_DOC`)."""
+
+    REVERSE = 1 << 0
+    QEP_ERROR = 1 << 1
+    IMU_STALE = 1 << 2
+    OVERFLOW = 1 << 3
+
+
+STATUS_DOC = {
+    Status.REVERSE: "the sample was triggered by reverse travel: an enabled odometer's short "
+    "counter reached -Sd and none reached +Sd; `position` went down by one",
+    Status.QEP_ERROR: "a quadrature decoder saw an illegal transition (both channels changed "
+    "in one filtered clock) since the previous record",
+    Status.IMU_STALE: "the IMU fields hold no valid data: no packet received yet, or the last "
+    "one is older than the IMU timeout",
+    Status.OVERFLOW: "samples before this record were dropped (record FIFO full); the gap in "
+    "`sample_index` is their number; `position` and the long counters stay exact",
+}
+
+
+# Ref: paper sec. 2.3.1 (long counters CntL of all odometers and IMU data stored at
+#      every distance-sampling event).
+def record_layout(n_odometers: int) -> Layout:
+    """The record written at every sampling event, for ``n_odometers`` odometers."""
+    if not 1 <= n_odometers <= MAX_ODOMETERS:
+        raise ValueError(f"n_odometers must be in 1..{MAX_ODOMETERS}, not {n_odometers}")
+    return Layout(
+        f"record[{n_odometers}]",
+        (
+            Field("sample_index", "u32", doc="sequence number of the sampling event, from 0 "
+                  "at arm; counts dropped events too"),
+            Field("status", "u16", doc="Status flags (REVERSE, QEP_ERROR, IMU_STALE, OVERFLOW)"),
+            Field("trigger_mask", "u16", doc="bit i set: odometer i reached +-Sd in the "
+                  "triggering clock"),
+            Field("timestamp", "u64", doc="system clock cycles since arm (see clock_hz)"),
+            Field("position", "i32", doc="net sampling events: +1 forward, -1 reverse; "
+                  "position x Sd is the paper's CntS distance"),
+            Field("long", "i32", n_odometers, doc="long counter CntL of each odometer "
+                  "(signed counts since arm), latched in the triggering clock"),
+            Field("imu_roll", "f32", doc="latest MTi-30 roll, degrees (raw float32 bits)"),
+            Field("imu_pitch", "f32", doc="latest MTi-30 pitch, degrees (raw float32 bits)"),
+            Field("imu_yaw", "f32", doc="latest MTi-30 yaw, degrees (raw float32 bits)"),
+            Field("imu_counter", "u16", doc="MTi PacketCounter of that IMU packet"),
+            Field("imu_fresh", "u8", doc="1 if that IMU packet arrived after the previous "
+                  "record, else 0"),
+            Field("reserved", "u8", doc="0"),
+        ),
+    )
+
+
+SESSION_HEADER = Layout(
+    "session header",
+    (
+        Field("magic", "u32", doc="'ODOS' (0x534F444F)"),
+        Field("format_version", "u16", doc=f"{FORMAT_VERSION}"),
+        Field("header_size", "u16", doc="bytes of this header"),
+        Field("session_id", "u32", doc="chosen by the host at arm; repeated in every data page"),
+        Field("firmware_id", "u32", doc="gateware build identifier"),
+        Field("clock_hz", "u32", doc="system clock frequency; unit of record timestamps"),
+        Field("n_odometers", "u8", doc="odometers in every record (1..16)"),
+        Field("reserved0", "u8", doc="0"),
+        Field("enable_mask", "u16", doc="bit i set: odometer i takes part in the trigger"),
+        Field("sampling_distance", "u32", doc="Sd in counts (any odometer reaching +-Sd "
+              "triggers a sample)"),
+        Field("odometer_radius_m", "f32", doc="radius of the circle of odometer contact "
+              "points, metres"),
+        Field("pipe_outer_diameter_m", "f32", doc="pipe OD for bending strain, metres "
+              "(0: unknown)"),
+        Field("counts_per_m", "f32", MAX_ODOMETERS, doc="calibration of each odometer, "
+              "counts per metre (4x decoded)"),
+        Field("angle_deg", "f32", MAX_ODOMETERS, doc="angular position of each odometer "
+              "around the tool, degrees"),
+        Field("record_size", "u16", doc="bytes per record"),
+        Field("records_per_page", "u16", doc="records per data page"),
+    ),
+)
+
+DATA_PAGE_HEADER = Layout(
+    "data page header",
+    (
+        Field("magic", "u32", doc="'ODOD' (0x444F444F)"),
+        Field("format_version", "u16", doc=f"{FORMAT_VERSION}"),
+        Field("record_size", "u16", doc="bytes per record (gives the odometer count)"),
+        Field("session_id", "u32", doc="as in the session header"),
+        Field("page_seq", "u32", doc="data page sequence number, from 0"),
+        Field("first_sample", "u32", doc="sample_index of the first record in the page"),
+        Field("record_count", "u16", doc="records in this page"),
+        Field("page_flags", "u16", doc="bit 0: last page of the session (written at stop)"),
+    ),
+)
+
+#: The spare area of every page. The bad-block marker must stay FFh on good blocks.
+SPARE_LAYOUT = Layout(
+    "spare area",
+    (
+        Field("bad_block_marker", "u16", doc="FFFFh on a good block (factory marks are not "
+              "FFh at column 2048 of page 0 or 1)"),
+        Field("ecc", "u8", PAGE_SPARE_SIZE - 2, doc="reserved for BCH parity of the main "
+              "area; FFh until the NAND subsystem fills it"),
+    ),
+)
+
+PAGE_FLAG_LAST = 1 << 0
+
+
+def records_per_page(record_size: int) -> int:
+    """How many records of ``record_size`` bytes fit in one data page."""
+    return (PAGE_DATA_SIZE - DATA_PAGE_HEADER.size - CRC_SIZE) // record_size
+
+
+def _fixed_record_size() -> int:
+    return record_layout(1).size - 4
+
+
+def _n_odometers_from_record_size(record_size: int) -> int | None:
+    extra = record_size - _fixed_record_size()
+    if extra <= 0 or extra % 4:
+        return None
+    n = extra // 4
+    return n if 1 <= n <= MAX_ODOMETERS else None
+
+
+@dataclass(frozen=True)
+class SessionHeader:
+    """What the device was configured with when the session was armed.
+
+    ``counts_per_m`` and ``angle_deg`` hold one value per odometer.
+    """
+
+    n_odometers: int
+    sampling_distance: int
+    counts_per_m: tuple[float, ...]
+    angle_deg: tuple[float, ...]
+    odometer_radius_m: float
+    clock_hz: int = 50_000_000
+    enable_mask: int | None = None
+    pipe_outer_diameter_m: float = 0.0
+    session_id: int = 0
+    firmware_id: int = 0
+    format_version: int = FORMAT_VERSION
+
+    def __post_init__(self) -> None:
+        n = self.n_odometers
+        if not 1 <= n <= MAX_ODOMETERS:
+            raise ValueError(f"n_odometers must be in 1..{MAX_ODOMETERS}, not {n}")
+        if len(self.counts_per_m) != n or len(self.angle_deg) != n:
+            raise ValueError("counts_per_m and angle_deg need one value per odometer")
+        if not 1 <= self.sampling_distance < 2**31:
+            raise ValueError(f"sampling_distance must be a positive count, not "
+                             f"{self.sampling_distance}")
+        if any(c <= 0 for c in self.counts_per_m):
+            raise ValueError("counts_per_m must be positive")
+        if self.enable_mask is None:
+            object.__setattr__(self, "enable_mask", (1 << n) - 1)
+        object.__setattr__(self, "counts_per_m", tuple(float(c) for c in self.counts_per_m))
+        object.__setattr__(self, "angle_deg", tuple(float(a) for a in self.angle_deg))
+
+    @property
+    def record(self) -> Layout:
+        return record_layout(self.n_odometers)
+
+    @property
+    def sampling_distance_m(self) -> float:
+        """Sd in metres, using the mean calibration of the enabled odometers."""
+        cpm = [c for i, c in enumerate(self.counts_per_m) if self.enable_mask >> i & 1]
+        return self.sampling_distance / float(np.mean(cpm or self.counts_per_m))
+
+    def to_dict(self) -> dict:
+        return dataclasses.asdict(self)
+
+    def pack(self) -> np.ndarray:
+        """The header's bytes (``SESSION_HEADER.size``) as one structured element."""
+        out = np.zeros((), SESSION_HEADER.dtype)
+        pad = MAX_ODOMETERS - self.n_odometers
+        rs = self.record.size
+        values = {
+            "magic": SESSION_MAGIC, "format_version": self.format_version,
+            "header_size": SESSION_HEADER.size, "session_id": self.session_id,
+            "firmware_id": self.firmware_id, "clock_hz": self.clock_hz,
+            "n_odometers": self.n_odometers, "enable_mask": self.enable_mask,
+            "sampling_distance": self.sampling_distance,
+            "odometer_radius_m": self.odometer_radius_m,
+            "pipe_outer_diameter_m": self.pipe_outer_diameter_m,
+            "counts_per_m": list(self.counts_per_m) + [0.0] * pad,
+            "angle_deg": list(self.angle_deg) + [0.0] * pad,
+            "record_size": rs, "records_per_page": records_per_page(rs),
+        }
+        for name, value in values.items():
+            out[name] = value
+        return out
+
+    @classmethod
+    def unpack(cls, raw: np.ndarray) -> SessionHeader:
+        n = int(raw["n_odometers"])
+        if not 1 <= n <= MAX_ODOMETERS:
+            raise FormatError(f"session header: n_odometers {n} is outside 1..{MAX_ODOMETERS}")
+        if int(raw["sampling_distance"]) < 1:
+            raise FormatError("session header: sampling distance is 0")
+        try:
+            return cls(
+                n_odometers=n,
+                sampling_distance=int(raw["sampling_distance"]),
+                counts_per_m=tuple(float(x) for x in raw["counts_per_m"][:n]),
+                angle_deg=tuple(float(x) for x in raw["angle_deg"][:n]),
+                odometer_radius_m=float(raw["odometer_radius_m"]),
+                clock_hz=int(raw["clock_hz"]),
+                enable_mask=int(raw["enable_mask"]),
+                pipe_outer_diameter_m=float(raw["pipe_outer_diameter_m"]),
+                session_id=int(raw["session_id"]),
+                firmware_id=int(raw["firmware_id"]),
+                format_version=int(raw["format_version"]),
+            )
+        except ValueError as e:
+            raise FormatError(f"session header: {e}") from None
+
+
+def _crc32(main: np.ndarray) -> int:
+    return zlib.crc32(memoryview(main[: PAGE_DATA_SIZE - CRC_SIZE])) & 0xFFFFFFFF
+
+
+def _finish_page(page: np.ndarray) -> np.ndarray:
+    page[PAGE_DATA_SIZE - CRC_SIZE : PAGE_DATA_SIZE] = np.frombuffer(
+        _crc32(page).to_bytes(4, "little"), np.uint8)
+    return page
+
+
+def build_header_page(header: SessionHeader) -> np.ndarray:
+    """One page (``PAGE_SIZE`` bytes, uint8) holding the session header and its CRC."""
+    page = np.full(PAGE_SIZE, ERASED, np.uint8)
+    page[: SESSION_HEADER.size] = np.frombuffer(header.pack().tobytes(), np.uint8)
+    return _finish_page(page)
+
+
+def build_data_page(header: SessionHeader, page_seq: int, records: np.ndarray,
+                    last: bool = False) -> np.ndarray:
+    """One data page (``PAGE_SIZE`` bytes, uint8) holding ``records`` (at most
+    ``records_per_page``), unused slots erased, CRC filled, spare area erased."""
+    return pack_data_pages(header, records, first_page_seq=page_seq, last=last)[0]
+
+
+def pack_data_pages(header: SessionHeader, records: np.ndarray, first_page_seq: int = 0,
+                    last: bool = True) -> np.ndarray:
+    """Pack ``records`` into data pages exactly as the gateware's page writer does.
+
+    Records fill pages in order, ``records_per_page`` each; the final page may be
+    partial. With ``last``, that final page carries ``PAGE_FLAG_LAST`` (the session was
+    stopped). Returns a (pages, ``PAGE_SIZE``) uint8 array. An empty ``records`` gives
+    no page.
+    """
+    layout = header.record
+    records = np.asarray(records, dtype=layout.dtype)
+    rs, rpp = layout.size, records_per_page(layout.size)
+    n_pages = -(-len(records) // rpp)
+    pages = np.full((n_pages, PAGE_SIZE), ERASED, np.uint8)
+    if n_pages == 0:
+        return pages
+    hdr = np.zeros(n_pages, DATA_PAGE_HEADER.dtype)
+    hdr["magic"] = DATA_MAGIC
+    hdr["format_version"] = FORMAT_VERSION
+    hdr["record_size"] = rs
+    hdr["session_id"] = header.session_id
+    hdr["page_seq"] = first_page_seq + np.arange(n_pages)
+    hdr["first_sample"] = records["sample_index"][::rpp]
+    counts = np.full(n_pages, rpp)
+    counts[-1] = len(records) - rpp * (n_pages - 1)
+    hdr["record_count"] = counts
+    if last:
+        hdr["page_flags"][-1] = PAGE_FLAG_LAST
+    h = DATA_PAGE_HEADER.size
+    pages[:, :h] = hdr.view(np.uint8).reshape(n_pages, h)
+    body = np.full((n_pages * rpp) * rs, ERASED, np.uint8)
+    body[: len(records) * rs] = records.view(np.uint8)
+    pages[:, h : h + rpp * rs] = body.reshape(n_pages, rpp * rs)
+    for page in pages:
+        _finish_page(page)
+    return pages
+
+
+def write_image(path: str | Path, header: SessionHeader, records: np.ndarray) -> int:
+    """Write a complete image: the session header page, then ``records`` in data pages.
+
+    Returns the number of pages written.
+    """
+    pages = pack_data_pages(header, records)
+    with open(path, "wb") as f:
+        f.write(build_header_page(header).tobytes())
+        f.write(pages.tobytes())
+    return 1 + len(pages)
+
+
+# --------------------------------------------------------------------------- reading
+
+
+@dataclass(frozen=True)
+class PageProblem:
+    """A page that could not be used, and why."""
+
+    page: int
+    cause: str
+
+    def __str__(self) -> str:
+        return f"page {self.page}: {self.cause}"
+
+
+@dataclass
+class DecodeReport:
+    """What the reader found. ``bad_pages`` lists every page that was skipped."""
+
+    pages: int = 0
+    header_pages: int = 0
+    data_pages: int = 0
+    erased_pages: int = 0
+    records: int = 0
+    truncated_bytes: int = 0
+    bad_pages: list[PageProblem] = field(default_factory=list)
+    missing_page_seqs: int = 0
+    errors: list[str] = field(default_factory=list)
+
+    @property
+    def n_bad_pages(self) -> int:
+        return len(self.bad_pages)
+
+    def summary(self) -> str:
+        text = (f"{self.pages} pages: {self.header_pages} header, {self.data_pages} data, "
+                f"{self.erased_pages} erased, {self.n_bad_pages} bad; {self.records} records")
+        if self.missing_page_seqs:
+            text += f"; {self.missing_page_seqs} data pages missing from the sequence"
+        if self.truncated_bytes:
+            text += f"; truncated ({self.truncated_bytes} bytes of an incomplete page ignored)"
+        return text
+
+
+@dataclass
+class Image:
+    """A decoded image: its session header (None if no intact one was found), all
+    intact records sorted by ``sample_index``, and the report."""
+
+    header: SessionHeader | None
+    records: np.ndarray
+    report: DecodeReport
+
+
+def _open_pages(path: str | Path, report: DecodeReport) -> np.ndarray:
+    path = Path(path)
+    try:
+        size = path.stat().st_size
+    except OSError as e:
+        raise FormatError(f"{path}: cannot read: {e.strerror}") from None
+    if path.is_dir():
+        raise FormatError(f"{path}: is a folder, not an image")
+    n_pages, rest = divmod(size, PAGE_SIZE)
+    report.pages = n_pages
+    report.truncated_bytes = rest
+    if rest:
+        report.errors.append(f"page {n_pages}: truncated, {rest} of {PAGE_SIZE} bytes present")
+    if n_pages == 0:
+        raise FormatError(f"{path}: no complete page ({size} bytes; a page is {PAGE_SIZE})")
+    return np.memmap(path, np.uint8, "r", shape=(n_pages, PAGE_SIZE))
+
+
+def _classify(pages: np.ndarray, first: int, report: DecodeReport, check_crc: bool,
+              expect_rs: int | None, session_id: int | None):
+    """Classify a chunk of pages. Returns (header raws, data page mask, data headers)."""
+    main = pages[:, :PAGE_DATA_SIZE]
+    magic = np.ascontiguousarray(main[:, :4]).view("<u4")[:, 0]
+    is_hdr = magic == SESSION_MAGIC
+    is_data = magic == DATA_MAGIC
+    other = ~(is_hdr | is_data)
+    if other.any():
+        erased = other.copy()
+        idx = np.flatnonzero(other)
+        for j in idx:
+            if not np.all(main[j] == ERASED):
+                erased[j] = False
+                report.bad_pages.append(
+                    PageProblem(first + int(j), f"unknown magic 0x{int(magic[j]):08X}"))
+        report.erased_pages += int(erased.sum())
+    ok = is_hdr | is_data
+    if check_crc:
+        stored = np.ascontiguousarray(main[:, PAGE_DATA_SIZE - CRC_SIZE:]).view("<u4")[:, 0]
+        for j in np.flatnonzero(ok):
+            computed = _crc32(main[j])
+            if computed != stored[j]:
+                ok[j] = False
+                report.bad_pages.append(PageProblem(
+                    first + int(j), f"CRC mismatch (stored 0x{int(stored[j]):08X}, "
+                    f"computed 0x{computed:08X})"))
+    headers = []
+    for j in np.flatnonzero(ok & is_hdr):
+        raw = np.frombuffer(main[j, : SESSION_HEADER.size].tobytes(), SESSION_HEADER.dtype)[0]
+        if int(raw["format_version"]) != FORMAT_VERSION:
+            report.bad_pages.append(PageProblem(
+                first + int(j), f"session header of unsupported format version "
+                f"{int(raw['format_version'])} (this reader knows {FORMAT_VERSION})"))
+            continue
+        headers.append((first + int(j), raw))
+    data = ok & is_data
+    dh = np.ascontiguousarray(main[:, : DATA_PAGE_HEADER.size]).view(DATA_PAGE_HEADER.dtype)[:, 0]
+    for j in np.flatnonzero(data):
+        cause = None
+        h = dh[j]
+        rs = int(h["record_size"])
+        if int(h["format_version"]) != FORMAT_VERSION:
+            cause = (f"data page of unsupported format version {int(h['format_version'])} "
+                     f"(this reader knows {FORMAT_VERSION})")
+        elif expect_rs is not None and rs != expect_rs:
+            cause = f"record size {rs} differs from the session's {expect_rs}"
+        elif _n_odometers_from_record_size(rs) is None:
+            cause = f"invalid record size {rs}"
+        elif int(h["record_count"]) > records_per_page(rs):
+            cause = f"record count {int(h['record_count'])} exceeds {records_per_page(rs)}"
+        elif session_id is not None and int(h["session_id"]) != session_id:
+            cause = (f"belongs to session 0x{int(h['session_id']):08X}, not "
+                     f"0x{session_id:08X}")
+        if cause:
+            data[j] = False
+            report.bad_pages.append(PageProblem(first + int(j), cause))
+    report.header_pages += len(headers)
+    return headers, data, dh
+
+
+def _find_header(pages: np.ndarray, report: DecodeReport, check_crc: bool,
+                 scan_pages: int = 4 * PAGES_PER_BLOCK) -> SessionHeader | None:
+    """The first intact session header among the first ``scan_pages`` pages (a bad
+    first block moves it)."""
+    scratch = DecodeReport()
+    n = min(scan_pages, len(pages))
+    headers, _, _ = _classify(pages[:n], 0, scratch, check_crc, None, None)
+    for page_no, raw in headers:
+        try:
+            return SessionHeader.unpack(raw)
+        except FormatError as e:
+            report.errors.append(f"page {page_no}: {e}")
+    return None
+
+
+def iter_record_chunks(path: str | Path, chunk_pages: int = 4096, check_crc: bool = True,
+                       report: DecodeReport | None = None
+                       ) -> Iterator[tuple[SessionHeader | None, np.ndarray]]:
+    """Decode an image of any size chunk by chunk, memory-mapped.
+
+    Yields ``(header, records)`` per chunk of ``chunk_pages`` pages, records in page
+    order. Pages that are corrupt (CRC, magic, version, size, foreign session) are
+    skipped and listed in ``report``; every intact page is decoded. Peak memory is a
+    few chunks, whatever the image size. Raises :class:`FormatError` only when the
+    file has no complete page or no record layout can be determined.
+    """
+    report = report if report is not None else DecodeReport()
+    pages = _open_pages(path, report)
+    header = _find_header(pages, report, check_crc)
+    expect_rs = header.record.size if header else None
+    session_id = header.session_id if header else None
+    if header is None:
+        report.errors.append("no intact session header: calibration unknown, records "
+                             "decoded from the data pages' record size")
+    last_seq = None
+    for start in range(0, len(pages), chunk_pages):
+        chunk = pages[start : start + chunk_pages]
+        _, data, dh = _classify(chunk, start, report, check_crc, expect_rs, session_id)
+        idx = np.flatnonzero(data)
+        if len(idx) == 0:
+            continue
+        if expect_rs is None:
+            expect_rs = int(dh["record_size"][idx[0]])
+            session_id = int(dh["session_id"][idx[0]])
+            again = DecodeReport()
+            _, data, dh = _classify(chunk, start, again, False, expect_rs, session_id)
+            report.bad_pages.extend(p for p in again.bad_pages
+                                    if p not in report.bad_pages)
+            idx = np.flatnonzero(data)
+        seqs = dh["page_seq"][idx].astype(np.int64)
+        if len(seqs):
+            prev = np.concatenate([[last_seq if last_seq is not None else seqs[0] - 1],
+                                   seqs[:-1]])
+            gaps = seqs - prev - 1
+            report.missing_page_seqs += int(gaps[gaps > 0].sum())
+            last_seq = int(seqs[-1])
+        n_odo = _n_odometers_from_record_size(expect_rs)
+        layout = record_layout(n_odo)
+        rpp = records_per_page(expect_rs)
+        h = DATA_PAGE_HEADER.size
+        body = np.ascontiguousarray(chunk[idx, h : h + rpp * expect_rs])
+        recs = body.view(layout.dtype).reshape(len(idx), rpp)
+        counts = dh["record_count"][idx].astype(np.int64)
+        keep = np.arange(rpp)[None, :] < counts[:, None]
+        out = recs[keep]
+        report.data_pages += len(idx)
+        report.records += len(out)
+        yield header, out
+
+
+def read_image(path: str | Path, check_crc: bool = True) -> Image:
+    """Decode a whole image into memory. See :func:`iter_record_chunks` for the rules;
+    records are returned sorted by ``sample_index``."""
+    report = DecodeReport()
+    header = None
+    chunks = []
+    for header, recs in iter_record_chunks(path, check_crc=check_crc, report=report):
+        chunks.append(recs)
+    if header is None:
+        header = _find_header(_open_pages(path, DecodeReport()), DecodeReport(), check_crc)
+    if chunks:
+        records = np.concatenate(chunks)
+    else:
+        n = header.n_odometers if header else 1
+        records = np.zeros(0, record_layout(n).dtype)
+        if header is None:
+            raise FormatError(f"{path}: no intact session header and no intact data page "
+                              f"({report.summary()})")
+    order = np.argsort(records["sample_index"], kind="stable")
+    if np.any(order != np.arange(len(order))):
+        records = records[order]
+    return Image(header, records, report)
+
+
+# --------------------------------------------------------------------------- docs
+
+
+def format_markdown() -> str:
+    """docs/format.md, generated from the declarations above."""
+    def table(layout: Layout) -> str:
+        rows = ["| offset | field | type | count | meaning |", "| --- | --- | --- | --- | --- |"]
+        for f in layout.fields:
+            off = layout.offsets()[f.name]
+            count = str(f.count) if f.name != "long" else "N"
+            rows.append(f"| {off} | `{f.name}` | {f.kind} | {count} | {f.doc} |")
+        return "\n".join(rows)
+
+    r3 = record_layout(3)
+    lines = [
+        "# Flash-image format",
+        "",
+        "Generated from `host/format.py` by `python -m odoscope.host.format > docs/format.md`;",
+        "do not edit by hand. Format version " + str(FORMAT_VERSION) + ".",
+        "",
+        "## Pages",
+        "",
+        f"An image is a sequence of pages of {PAGE_SIZE} bytes: a main area of "
+        f"{PAGE_DATA_SIZE} bytes and a spare area of {PAGE_SPARE_SIZE} bytes, as in the "
+        f"NAND (Micron MT29F4G08ABADA class, {PAGES_PER_BLOCK} pages per block). A raw "
+        "NAND dump and a simulated image share this layout. All fields are little-endian.",
+        "",
+        "- The last 4 bytes of every main area are the CRC-32 (IEEE 802.3, `zlib.crc32`) "
+        f"of its first {PAGE_DATA_SIZE - CRC_SIZE} bytes.",
+        "- A main area of all FFh is an erased page (never written).",
+        "- The first intact page with magic `ODOS` is the session header; pages with "
+        "magic `ODOD` are data pages.",
+        "- Records never span pages; unused record slots are FFh.",
+        "",
+        "## Session header page",
+        "",
+        table(SESSION_HEADER),
+        "",
+        f"Size {SESSION_HEADER.size} bytes; the rest of the main area up to the CRC is FFh.",
+        "",
+        "## Data page",
+        "",
+        table(DATA_PAGE_HEADER),
+        "",
+        f"The header ({DATA_PAGE_HEADER.size} bytes) is followed by `record_count` records "
+        "and FFh up to the CRC.",
+        "",
+        "## Record",
+        "",
+        table(r3),
+        "",
+        "The size is " + str(_fixed_record_size()) + " + 4 N bytes for N odometers: ",
+        ", ".join(f"N={n}: {record_layout(n).size} B, {records_per_page(record_layout(n).size)}"
+                  " per page" for n in (1, 3, 4, 8, 16)) + ".",
+        "",
+        "Status bits:",
+        "",
+        "| bit | name | meaning |",
+        "| --- | --- | --- |",
+    ]
+    for flag in Status:
+        lines.append(f"| {flag.value.bit_length() - 1} | `{flag.name}` | {STATUS_DOC[flag]} |")
+    lines += [
+        "",
+        "## Spare area",
+        "",
+        table(SPARE_LAYOUT),
+        "",
+        "## Reading rules",
+        "",
+        "A page with a bad CRC, an unknown magic, an unsupported version, a record size "
+        "that differs from the session's or a foreign session id is skipped and reported "
+        "with its page number and cause; every intact page is still decoded. Gaps in "
+        "`page_seq` are reported as missing pages, gaps in `sample_index` inside intact "
+        "pages as dropped samples (the OVERFLOW flag marks the record after them).",
+        "",
+    ]
+    return "\n".join(lines)
+
+
+if __name__ == "__main__":
+    print(format_markdown(), end="")

@@ -1,0 +1,1 @@
+"""odoscope.rtl: the Amaranth gateware of the PIG's data-acquisition FPGA."""

@@ -1,0 +1,2 @@
+"""odoscope.sim: the paper's models, the pipeline and PIG run simulator, the golden model
+of the gateware, and (later) bus models for cocotb."""
