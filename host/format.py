@@ -100,6 +100,8 @@ class Field:
     kind: str
     count: int = 1
     doc: str = ""
+    #: Always an array in the numpy dtype, even when ``count`` is 1 (per-odometer fields).
+    vector: bool = False
 
     def __post_init__(self) -> None:
         if self.kind not in _KINDS:
@@ -156,7 +158,7 @@ class Layout:
         spec = []
         for f in self.fields:
             base = _KINDS[f.kind][0]
-            spec.append((f.name, base) if f.count == 1 else (f.name, base, (f.count,)))
+            spec.append((f.name, base, (f.count,)) if f.count > 1 or f.vector else (f.name, base))
         dtype = np.dtype(spec)
         assert dtype.itemsize == self.size
         return dtype
@@ -200,8 +202,8 @@ def record_layout(n_odometers: int) -> Layout:
             Field("timestamp", "u64", doc="system clock cycles since arm (see clock_hz)"),
             Field("position", "i32", doc="net sampling events: +1 forward, -1 reverse; "
                   "position x Sd is the paper's CntS distance"),
-            Field("long", "i32", n_odometers, doc="long counter CntL of each odometer "
-                  "(signed counts since arm), latched in the triggering clock"),
+            Field("long", "i32", n_odometers, vector=True, doc="long counter CntL of each "
+                  "odometer (signed counts since arm), latched in the triggering clock"),
             Field("imu_roll", "f32", doc="latest MTi-30 roll, degrees (raw float32 bits)"),
             Field("imu_pitch", "f32", doc="latest MTi-30 pitch, degrees (raw float32 bits)"),
             Field("imu_yaw", "f32", doc="latest MTi-30 yaw, degrees (raw float32 bits)"),
@@ -660,7 +662,8 @@ def read_image(path: str | Path, check_crc: bool = True) -> Image:
     report = DecodeReport()
     header = None
     chunks = []
-    for header, recs in iter_record_chunks(path, check_crc=check_crc, report=report):
+    for chunk_header, recs in iter_record_chunks(path, check_crc=check_crc, report=report):
+        header = chunk_header
         chunks.append(recs)
     if header is None:
         header = _find_header(_open_pages(path, DecodeReport()), DecodeReport(), check_crc)
