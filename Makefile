@@ -23,7 +23,7 @@ lint: $(STAMP)
 	$(VENV)/bin/ruff check .
 
 docs: $(STAMP)
-	$(PY) -m odoscope.host.format > docs/format.md
+	$(PY) -c 'from odoscope.host.format import format_markdown as f; print(f(), end="")' > docs/format.md
 
 bench: $(STAMP)
 	$(PY) -m odoscope.host.bench

@@ -5,7 +5,7 @@ The numpy dtypes, the image writer and reader (this module), the golden model
 (:mod:`odoscope.sim.golden`) and the gateware's record and page packing
 (:mod:`odoscope.rtl`) are all derived from these declarations, so the writer and the
 decoder cannot drift apart. ``docs/format.md`` is generated from them
-(``python -m odoscope.host.format``).
+(``make docs``).
 
 An image is a sequence of NAND pages of :data:`PAGE_SIZE` bytes: a main area of
 :data:`PAGE_DATA_SIZE` bytes followed by a spare area of :data:`PAGE_SPARE_SIZE`
@@ -698,8 +698,7 @@ def format_markdown() -> str:
     lines = [
         "# Flash-image format",
         "",
-        "Generated from `host/format.py` by `python -m odoscope.host.format > docs/format.md`;",
-        "do not edit by hand. Format version " + str(FORMAT_VERSION) + ".",
+        "Generated from `host/format.py` by `make docs`; do not edit by hand. Format version " + str(FORMAT_VERSION) + ".",
         "",
         "## Pages",
         "",
@@ -759,7 +758,3 @@ def format_markdown() -> str:
         "",
     ]
     return "\n".join(lines)
-
-
-if __name__ == "__main__":
-    print(format_markdown(), end="")
