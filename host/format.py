@@ -698,7 +698,8 @@ def format_markdown() -> str:
     lines = [
         "# Flash-image format",
         "",
-        "Generated from `host/format.py` by `make docs`; do not edit by hand. Format version " + str(FORMAT_VERSION) + ".",
+        "Generated from `host/format.py` by `make docs`; do not edit by hand. "
+        f"Format version {FORMAT_VERSION}.",
         "",
         "## Pages",
         "",

@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from odoscope.host import format as F
+from odoscope.host import format as F  # noqa: N812
 
 
 def header(n: int = 3, **kw) -> F.SessionHeader:
