@@ -507,22 +507,36 @@ class Image:
     report: DecodeReport
 
 
-def _open_pages(path: str | Path, report: DecodeReport) -> np.ndarray:
-    path = Path(path)
-    try:
-        size = path.stat().st_size
-    except OSError as e:
-        raise FormatError(f"{path}: cannot read: {e.strerror}") from None
-    if path.is_dir():
-        raise FormatError(f"{path}: is a folder, not an image")
-    n_pages, rest = divmod(size, PAGE_SIZE)
-    report.pages = n_pages
-    report.truncated_bytes = rest
-    if rest:
-        report.errors.append(f"page {n_pages}: truncated, {rest} of {PAGE_SIZE} bytes present")
-    if n_pages == 0:
-        raise FormatError(f"{path}: no complete page ({size} bytes; a page is {PAGE_SIZE})")
-    return np.memmap(path, np.uint8, "r", shape=(n_pages, PAGE_SIZE))
+class _PageFile:
+    """An image file seen as pages; each chunk is its own short-lived memory map, so the
+    resident memory stays at one chunk whatever the file size."""
+
+    def __init__(self, path: str | Path, report: DecodeReport) -> None:
+        path = Path(path)
+        if path.is_dir():
+            raise FormatError(f"{path}: is a folder, not an image")
+        try:
+            size = path.stat().st_size
+        except OSError as e:
+            raise FormatError(f"{path}: cannot read: {e.strerror}") from None
+        n_pages, rest = divmod(size, PAGE_SIZE)
+        report.pages = n_pages
+        report.truncated_bytes = rest
+        if rest:
+            report.errors.append(
+                f"page {n_pages}: truncated, {rest} of {PAGE_SIZE} bytes present")
+        if n_pages == 0:
+            raise FormatError(f"{path}: no complete page ({size} bytes; a page is {PAGE_SIZE})")
+        self.path = path
+        self.n_pages = n_pages
+
+    def __len__(self) -> int:
+        return self.n_pages
+
+    def chunk(self, start: int, count: int) -> np.ndarray:
+        count = min(count, self.n_pages - start)
+        return np.memmap(self.path, np.uint8, "r", offset=start * PAGE_SIZE,
+                         shape=(count, PAGE_SIZE))
 
 
 def _classify(pages: np.ndarray, first: int, report: DecodeReport, check_crc: bool,
@@ -586,13 +600,13 @@ def _classify(pages: np.ndarray, first: int, report: DecodeReport, check_crc: bo
     return headers, data, dh
 
 
-def _find_header(pages: np.ndarray, report: DecodeReport, check_crc: bool,
+def _find_header(pages: _PageFile, report: DecodeReport, check_crc: bool,
                  scan_pages: int = 4 * PAGES_PER_BLOCK) -> SessionHeader | None:
     """The first intact session header among the first ``scan_pages`` pages (a bad
     first block moves it)."""
     scratch = DecodeReport()
     n = min(scan_pages, len(pages))
-    headers, _, _ = _classify(pages[:n], 0, scratch, check_crc, None, None)
+    headers, _, _ = _classify(pages.chunk(0, n), 0, scratch, check_crc, None, None)
     for page_no, raw in headers:
         try:
             return SessionHeader.unpack(raw)
@@ -613,7 +627,7 @@ def iter_record_chunks(path: str | Path, chunk_pages: int = 4096, check_crc: boo
     file has no complete page or no record layout can be determined.
     """
     report = report if report is not None else DecodeReport()
-    pages = _open_pages(path, report)
+    pages = _PageFile(path, report)
     header = _find_header(pages, report, check_crc)
     expect_rs = header.record.size if header else None
     session_id = header.session_id if header else None
@@ -622,7 +636,7 @@ def iter_record_chunks(path: str | Path, chunk_pages: int = 4096, check_crc: boo
                              "decoded from the data pages' record size")
     last_seq = None
     for start in range(0, len(pages), chunk_pages):
-        chunk = pages[start : start + chunk_pages]
+        chunk = pages.chunk(start, chunk_pages)
         _, data, dh = _classify(chunk, start, report, check_crc, expect_rs, session_id)
         idx = np.flatnonzero(data)
         if len(idx) == 0:
@@ -666,7 +680,7 @@ def read_image(path: str | Path, check_crc: bool = True) -> Image:
         header = chunk_header
         chunks.append(recs)
     if header is None:
-        header = _find_header(_open_pages(path, DecodeReport()), DecodeReport(), check_crc)
+        header = _find_header(_PageFile(path, DecodeReport()), DecodeReport(), check_crc)
     if chunks:
         records = np.concatenate(chunks)
     else:
