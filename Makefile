@@ -26,7 +26,7 @@ docs: $(STAMP)
 	$(PY) -c 'from odoscope.host.format import format_markdown as f; print(f(), end="")' > docs/format.md
 
 bench: $(STAMP)
-	$(PY) -m odoscope.host.bench
+	$(PY) bench/host_decode.py
 
 clean:
 	rm -rf build sim_build .pytest_cache

@@ -1,0 +1,299 @@
+"""The ``odoscope`` command line.
+
+``odoscope simulate``   a PIG run through a pipeline, recorded by a DAQ engine, to an image
+``odoscope analyze``    an image to distance, curvature, bends, strain, tables and plots
+``odoscope info``       what an image holds: header, pages, records, bad pages
+``odoscope demo``       the paper's 10-lap experiment, simulated and analysed
+
+User mistakes (a missing file, a corrupt image, a bad pipeline file, a bad value) give
+a one-line ``odoscope: error: ...`` and exit status 2, never a traceback.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from collections.abc import Callable, Sequence
+from pathlib import Path
+
+from . import __version__
+from .format import FormatError, Image, Status, read_image
+from .truth import Truth, truth_path_for
+
+__all__ = ["main"]
+
+ENGINES = ("model",)
+
+
+class UserError(Exception):
+    """A mistake of the user's, reported as one line."""
+
+
+def _progress_bar(enabled: bool) -> tuple[Callable[[str, float], None], Callable[[], None]]:
+    """A ``progress(stage, fraction)`` callback drawing one tqdm bar, and its closer."""
+    if not enabled:
+        return (lambda stage, fraction: None), (lambda: None)
+    from tqdm import tqdm
+
+    bar = tqdm(total=100, unit="%", file=sys.stderr, leave=False,
+               bar_format="{desc:<22} {bar} {percentage:3.0f}%")
+
+    def update(stage: str, fraction: float) -> None:
+        bar.set_description_str(stage)
+        bar.n = round(100 * min(max(fraction, 0.0), 1.0))
+        bar.refresh()
+
+    return update, bar.close
+
+
+# --------------------------------------------------------------------------- simulate
+
+
+def simulate(circuit: str, laps: int, odometers: int, slip: str, seed: int,
+             sampling_mm: float, engine: str, output: Path, quiet: bool = False) -> dict:
+    """Simulate a run, record it with ``engine``, write ``output`` and its truth file.
+    Returns a summary dict."""
+    from odoscope.sim import golden
+    from odoscope.sim.pig import simulate_run
+    from odoscope.sim.pipeline import load_pipeline
+
+    if engine not in ENGINES:
+        raise UserError(f"unknown engine {engine!r} (available: {', '.join(ENGINES)})")
+    if laps < 1:
+        raise UserError(f"--laps must be at least 1, not {laps}")
+    if not 1 <= odometers <= 16:
+        raise UserError(f"--odometers must be in 1..16, not {odometers}")
+    if not 1.0 <= sampling_mm <= 1000.0:
+        raise UserError(f"--sampling-mm must be in 1..1000 mm, not {sampling_mm:g}")
+    pipeline = load_pipeline(circuit)
+    t0 = time.perf_counter()
+    run = simulate_run(pipeline, laps=laps, n_odometers=odometers, sampling_mm=sampling_mm,
+                       slip=slip, seed=seed)
+    t1 = time.perf_counter()
+    records = golden.run(run.header, run.counts, run.imu)
+    t2 = time.perf_counter()
+    output.parent.mkdir(parents=True, exist_ok=True)
+    from .format import write_image
+
+    pages = write_image(output, run.header, records)
+    truth_path = truth_path_for(output)
+    run.truth.save(truth_path)
+    summary = {
+        "image": str(output), "truth": str(truth_path), "pages": pages,
+        "records": len(records), "odometers": odometers, "laps": laps,
+        "distance_m": run.truth.total_distance_m, "simulate_s": round(t1 - t0, 2),
+        "record_s": round(t2 - t1, 2),
+    }
+    if not quiet:
+        print(f"wrote {output}: {len(records)} records in {pages} pages "
+              f"({run.truth.total_distance_m:.2f} m, {laps} laps, {odometers} odometers, "
+              f"engine {engine}); truth in {truth_path}")
+    return summary
+
+
+# --------------------------------------------------------------------------- info
+
+
+def info_text(image: Image) -> str:
+    """The text ``odoscope info`` prints."""
+    lines = []
+    h = image.header
+    if h is None:
+        lines.append("session header: none intact (calibration unknown)")
+    else:
+        lines += [
+            f"session 0x{h.session_id:08X}, format version {h.format_version}, "
+            f"firmware 0x{h.firmware_id:08X}",
+            f"odometers: {h.n_odometers} (enabled mask 0x{h.enable_mask:X}), "
+            f"radius {h.odometer_radius_m * 1000:.1f} mm",
+            "angles (deg): " + ", ".join(f"{a:g}" for a in h.angle_deg),
+            "counts per metre: " + ", ".join(f"{c:g}" for c in h.counts_per_m),
+            f"sampling distance: {h.sampling_distance} counts "
+            f"({h.sampling_distance_m * 1000:.3f} mm), clock {h.clock_hz / 1e6:g} MHz",
+        ]
+    r = image.report
+    lines.append(r.summary())
+    rec = image.records
+    if len(rec):
+        idx = rec["sample_index"].astype("int64")
+        gaps = int((idx[-1] - idx[0] + 1) - len(idx))
+        flags = {f.name: int(((rec["status"] & f) != 0).sum()) for f in Status}
+        lines.append(f"samples {int(idx[0])}..{int(idx[-1])}, {gaps} missing; "
+                     + ", ".join(f"{k} {v}" for k, v in flags.items()))
+        if h is not None:
+            lines.append(f"CntS distance: {int(rec['position'][-1]) * h.sampling_distance_m:.3f}"
+                         f" m; duration {int(rec['timestamp'][-1]) / h.clock_hz:.1f} s")
+    for p in r.bad_pages[:20]:
+        lines.append(f"bad {p}")
+    if len(r.bad_pages) > 20:
+        lines.append(f"... and {len(r.bad_pages) - 20} more bad pages")
+    for e in r.errors:
+        lines.append(f"warning: {e}")
+    return "\n".join(lines)
+
+
+# --------------------------------------------------------------------------- analyze
+
+
+def _load_truth(image_path: Path, truth: Path | None, use_truth: bool) -> Truth | None:
+    if not use_truth:
+        return None
+    if truth is None:
+        candidate = truth_path_for(image_path)
+        return Truth.load(candidate) if candidate.exists() else None
+    if not truth.exists():
+        raise UserError(f"{truth}: no such truth file")
+    return Truth.load(truth)
+
+
+def analyze(image_path: Path, truth_path: Path | None, out_dir: Path, use_truth: bool = True,
+            progress: bool = True):
+    """Decode and analyse an image, writing the outputs to ``out_dir``."""
+    from .analysis import analyze as run_analysis
+
+    update, close = _progress_bar(progress)
+    try:
+        update("decoding", 0.0)
+        image = read_image(image_path)
+        if image.header is None:
+            raise UserError(f"{image_path}: no intact session header, so the calibration is "
+                            "unknown; 'odoscope info' lists what was recovered")
+        if len(image.records) == 0:
+            raise UserError(f"{image_path}: no record to analyse ({image.report.summary()})")
+        truth = _load_truth(image_path, truth_path, use_truth)
+        result = run_analysis(image, truth, out_dir, progress=update)
+    finally:
+        close()
+    return image, truth, result
+
+
+# --------------------------------------------------------------------------- demo
+
+PAPER = {"cntl_best_m": 189.4, "cnts_m": 221.5, "expected_m": 224.6,
+         "cntl_error_pct": 15.67, "cnts_error_pct": 1.38}
+
+
+def demo_table(result, truth: Truth | None) -> str:
+    """The table ``odoscope demo`` prints: distances and errors, then bends per lap."""
+    d = result.distance
+    lines = ["", "Distance after the run (paper Fig. 22; paper: best CntL 189.4 m, "
+             "CntS 221.5 m, expected 224.6 m)", ""]
+    lines.append(f"{'measure':<16}{'metres':>10}{'error %':>10}{'paper %':>10}")
+    true_m = truth.total_distance_m if truth is not None else None
+
+    def err(v: float) -> str:
+        return f"{100 * (v - true_m) / true_m:10.2f}" if true_m else f"{'-':>10}"
+
+    for i, v in enumerate(d.cntl_total_m):
+        lines.append(f"{'CntL ' + 'ABCDEFGHIJKLMNOP'[i]:<16}{v:10.2f}{err(v)}{'':>10}")
+    best = max(d.cntl_total_m)
+    lines.append(f"{'CntL best':<16}{best:10.2f}{err(best)}{-PAPER['cntl_error_pct']:10.2f}")
+    lines.append(f"{'CntS':<16}{d.cnts_total_m:10.2f}{err(d.cnts_total_m)}"
+                 f"{-PAPER['cnts_error_pct']:10.2f}")
+    if true_m:
+        lines.append(f"{'truth':<16}{true_m:10.2f}")
+    lines += ["", "Bends found per lap (expected: every elbow of the circuit)", ""]
+    lines.append(f"{'lap':>4}{'found':>8}{'expected':>10}{'false':>8}{'max K 1/m':>11}")
+    for row in result.laps:
+        lines.append(f"{row['lap']:>4}{row['bends_found']:>8}{row['bends_expected']:>10}"
+                     f"{row['false_bends']:>8}{row['max_curvature']:>11.2f}")
+    return "\n".join(lines)
+
+
+# --------------------------------------------------------------------------- main
+
+
+def _parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="odoscope", description=__doc__.splitlines()[0],
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--version", action="version", version=f"odoscope {__version__}")
+    sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
+
+    s = sub.add_parser("simulate", help="simulate a PIG run and record it to an image")
+    s.add_argument("--circuit", default="paper-test-circuit",
+                   help="built-in pipeline name or a pipeline JSON file "
+                        "(default: paper-test-circuit)")
+    s.add_argument("--laps", type=int, default=10)
+    s.add_argument("--odometers", type=int, default=3)
+    s.add_argument("--slip", default="paper", help="slip preset: paper or none")
+    s.add_argument("--seed", type=int, default=1)
+    s.add_argument("--sampling-mm", type=float, default=10.0,
+                   help="sampling distance Sd in mm (default 10)")
+    s.add_argument("--engine", default="model", help="DAQ engine: model (the golden model)")
+    s.add_argument("-o", "--output", type=Path, default=Path("run.img"))
+
+    a = sub.add_parser("analyze", help="decode and analyse an image")
+    a.add_argument("image", type=Path)
+    a.add_argument("--truth", type=Path, default=None,
+                   help="truth file (default: <image>.truth.npz beside the image, if any)")
+    a.add_argument("--no-truth", action="store_true", help="ignore any truth file")
+    a.add_argument("-o", "--output", type=Path, default=None,
+                   help="output folder (default: <image>.analysis)")
+    a.add_argument("--no-progress", action="store_true")
+
+    i = sub.add_parser("info", help="show what an image holds")
+    i.add_argument("image", type=Path)
+    i.add_argument("--json", action="store_true", help="print the decode report as JSON")
+
+    d = sub.add_parser("demo", help="the paper's 10-lap experiment, simulated and analysed")
+    d.add_argument("-o", "--output", type=Path, default=Path("build/demo"))
+    d.add_argument("--laps", type=int, default=10)
+    d.add_argument("--seed", type=int, default=1)
+    return p
+
+
+def _run(args: argparse.Namespace) -> int:
+    if args.command == "simulate":
+        simulate(args.circuit, args.laps, args.odometers, args.slip, args.seed,
+                 args.sampling_mm, args.engine, args.output)
+    elif args.command == "info":
+        image = read_image(args.image)
+        if args.json:
+            r = image.report
+            print(json.dumps({
+                "header": image.header.to_dict() if image.header else None,
+                "summary": r.summary(), "pages": r.pages, "data_pages": r.data_pages,
+                "erased_pages": r.erased_pages, "records": r.records,
+                "bad_pages": [{"page": p.page, "cause": p.cause} for p in r.bad_pages],
+                "missing_page_seqs": r.missing_page_seqs, "errors": r.errors}, indent=2))
+        else:
+            print(info_text(image))
+    elif args.command == "analyze":
+        out = args.output or args.image.with_name(args.image.stem + ".analysis")
+        image, truth, result = analyze(args.image, args.truth, out, not args.no_truth,
+                                       not args.no_progress)
+        print(image.report.summary())
+        print(demo_table(result, truth))
+        print(f"\nwrote {out}/: " + ", ".join(sorted(p.name for p in result.files)))
+    elif args.command == "demo":
+        out: Path = args.output
+        img = out / "paper-10-laps.img"
+        t0 = time.perf_counter()
+        print(f"simulating the paper's test circuit: {args.laps} laps, 3 odometers, "
+              "Sd 10 mm, slip preset 'paper'")
+        simulate("paper-test-circuit", args.laps, 3, "paper", args.seed, 10.0, "model", img)
+        image, truth, result = analyze(img, None, out, True, sys.stderr.isatty())
+        print(demo_table(result, truth))
+        print(f"\nplots and tables in {out}/ ({time.perf_counter() - t0:.1f} s)")
+    return 0
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of the ``odoscope`` command."""
+    args = _parser().parse_args(argv)
+    try:
+        return _run(args)
+    except (UserError, FormatError, ValueError) as e:
+        print(f"odoscope: error: {e}", file=sys.stderr)
+    except OSError as e:
+        print(f"odoscope: error: {e.filename or ''}: {e.strerror or e}", file=sys.stderr)
+    except KeyboardInterrupt:
+        print("odoscope: interrupted", file=sys.stderr)
+        return 130
+    return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())
