@@ -32,8 +32,9 @@ class UserError(Exception):
 
 
 def _progress_bar(enabled: bool) -> tuple[Callable[[str, float], None], Callable[[], None]]:
-    """A ``progress(stage, fraction)`` callback drawing one tqdm bar, and its closer."""
-    if not enabled:
+    """A ``progress(stage, fraction)`` callback drawing one tqdm bar on a terminal, and
+    its closer."""
+    if not enabled or not sys.stderr.isatty():
         return (lambda stage, fraction: None), (lambda: None)
     from tqdm import tqdm
 
@@ -55,10 +56,6 @@ def simulate(circuit: str, laps: int, odometers: int, slip: str, seed: int,
              sampling_mm: float, engine: str, output: Path, quiet: bool = False) -> dict:
     """Simulate a run, record it with ``engine``, write ``output`` and its truth file.
     Returns a summary dict."""
-    from odoscope.sim import golden
-    from odoscope.sim.pig import simulate_run
-    from odoscope.sim.pipeline import load_pipeline
-
     if engine not in ENGINES:
         raise UserError(f"unknown engine {engine!r} (available: {', '.join(ENGINES)})")
     if laps < 1:
@@ -67,6 +64,10 @@ def simulate(circuit: str, laps: int, odometers: int, slip: str, seed: int,
         raise UserError(f"--odometers must be in 1..16, not {odometers}")
     if not 1.0 <= sampling_mm <= 1000.0:
         raise UserError(f"--sampling-mm must be in 1..1000 mm, not {sampling_mm:g}")
+    from odoscope.sim import golden
+    from odoscope.sim.pig import simulate_run
+    from odoscope.sim.pipeline import load_pipeline
+
     pipeline = load_pipeline(circuit)
     t0 = time.perf_counter()
     run = simulate_run(pipeline, laps=laps, n_odometers=odometers, sampling_mm=sampling_mm,
@@ -151,8 +152,6 @@ def _load_truth(image_path: Path, truth: Path | None, use_truth: bool) -> Truth 
 def analyze(image_path: Path, truth_path: Path | None, out_dir: Path, use_truth: bool = True,
             progress: bool = True):
     """Decode and analyse an image, writing the outputs to ``out_dir``."""
-    from .analysis import analyze as run_analysis
-
     update, close = _progress_bar(progress)
     try:
         update("decoding", 0.0)
@@ -163,6 +162,8 @@ def analyze(image_path: Path, truth_path: Path | None, out_dir: Path, use_truth:
         if len(image.records) == 0:
             raise UserError(f"{image_path}: no record to analyse ({image.report.summary()})")
         truth = _load_truth(image_path, truth_path, use_truth)
+        from .analysis import analyze as run_analysis
+
         result = run_analysis(image, truth, out_dir, progress=update)
     finally:
         close()
