@@ -1,0 +1,467 @@
+"""Analysis of a decoded image: distance, curvature, strain, bends, laps, tables and plots.
+
+:func:`analyze` is the one entry point (the CLI's ``odoscope analyze`` calls it). From
+an :class:`~odoscope.host.format.Image` (and optionally the run's
+:class:`~odoscope.host.truth.Truth`) it computes, vectorised over all samples:
+
+- distances (:mod:`odoscope.host.distance`): CntL of each odometer, CntS, and their
+  errors against the truth;
+- the curvature profile (:func:`curvature_profile`): per-sample K and phi from each
+  enabled odometer's displacement since the previous record (eqs. 14-17 through
+  :func:`odoscope.host.curvature.curvature`), the paper's 20-sample moving average,
+  the running median used by the bend detector, the absolute direction phi + IMU roll
+  and the bending strain K OD / 2;
+- the bend list (:mod:`odoscope.host.bends`) and, with truth, its match against the
+  known elbows;
+- laps: from ``truth.lap`` when the truth is known, else from ``lap_length_m`` on CntS,
+  else one lap (0) for the whole run.
+
+With ``out_dir`` it writes ``report.json``, ``bends.csv``, ``samples.csv`` and the
+PNG plots (:mod:`odoscope.host.plots`); the returned :class:`AnalysisResult` lists
+them in ``files``.
+"""
+
+# Ref: paper sec. 2.2, eqs. 14-17 (K and phi from the odometer displacements).
+# Ref: paper sec. 3, Figs. 21-25 (roll/yaw, CntL vs CntS, per-lap curvature, 20-point
+#      moving average against the ideal curvature).
+
+from __future__ import annotations
+
+import json
+import math
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from .bends import Bend, BendMatch, BendParams, detect_bends, match_bends, running_median
+from .curvature import curvature
+from .distance import Distances, distances, truth_step_at, unique_records
+from .format import DecodeReport, FormatError, Image, SessionHeader, Status
+from .truth import Truth
+
+__all__ = [
+    "AnalysisResult",
+    "CurvatureProfile",
+    "analyze",
+    "curvature_profile",
+    "moving_average",
+]
+
+Progress = Callable[[str, float], None]
+
+ODOMETER_LETTERS = "ABCDEFGHIJKLMNOP"
+
+
+@dataclass
+class CurvatureProfile:
+    """Per-sample curvature of M samples.
+
+    - ``k`` (M,): raw curvature, 1/m; NaN where undefined (fewer than 3 enabled
+      odometers, or no odometer moved since the previous record).
+    - ``phi_deg`` (M,): its direction in the tool frame, [0, 360) (NaN as ``k``).
+    - ``k_smooth`` (M,): centred moving average of ``k`` over ``smooth_window`` samples
+      (paper Fig. 25: 20 samples).
+    - ``k_median`` (M,): centred running median of ``k`` over ``median_window`` samples
+      (the bend detector's input).
+    - ``direction_deg`` (M,): absolute direction, ``phi + IMU roll`` wrapped to
+      [0, 360); NaN where the IMU data are stale or phi is undefined.
+    - ``strain`` (M,): bending strain ``K OD / 2`` (dimensionless), NaN if the OD is
+      unknown; ``outer_diameter_m`` the OD used (0 if unknown).
+    - ``used`` (N,) bool: odometers that entered the curvature.
+    """
+
+    k: np.ndarray
+    phi_deg: np.ndarray
+    k_smooth: np.ndarray
+    k_median: np.ndarray
+    direction_deg: np.ndarray
+    strain: np.ndarray
+    smooth_window: int
+    median_window: int
+    outer_diameter_m: float
+    used: np.ndarray
+
+
+def moving_average(x: np.ndarray, window: int) -> np.ndarray:
+    """Centred moving average over ``window`` samples (samples ``i - window // 2`` to
+    ``i - window // 2 + window - 1``), ignoring NaNs; near the ends the window shrinks
+    to the samples that exist. A window of only NaNs gives NaN."""
+    x = np.asarray(x, dtype=np.float64)
+    if window < 1:
+        raise ValueError(f"window must be positive, not {window}")
+    m = len(x)
+    if m == 0 or window == 1:
+        return x.copy()
+    ok = np.isfinite(x)
+    c = np.concatenate([[0.0], np.cumsum(np.where(ok, x, 0.0))])
+    n = np.concatenate([[0], np.cumsum(ok)])
+    lo = np.clip(np.arange(m) - window // 2, 0, m)
+    hi = np.clip(np.arange(m) - window // 2 + window, 0, m)
+    cnt = n[hi] - n[lo]
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.where(cnt > 0, (c[hi] - c[lo]) / cnt, np.nan)
+
+
+def curvature_profile(header: SessionHeader, dist: Distances, roll_deg: np.ndarray,
+                      imu_valid: np.ndarray | None = None, *, smooth_window: int = 20,
+                      median_window: int = 15,
+                      outer_diameter_m: float | None = None) -> CurvatureProfile:
+    """The curvature of every sample from the displacements in ``dist``.
+
+    Only enabled odometers are used, with the header's angles and radius; with fewer
+    than 3 the curvature is NaN throughout. ``roll_deg`` (M,) is the IMU roll of each
+    record; ``imu_valid`` (M,) marks records whose IMU fields are valid (default: all).
+    ``outer_diameter_m`` overrides the header's pipe OD for the strain.
+    """
+    m = dist.n_samples
+    used = dist.enabled.copy()
+    k = np.full(m, np.nan)
+    phi = np.full(m, np.nan)
+    if used.sum() >= 3 and m:
+        disp = dist.displacement_m[:, used]
+        angles = np.radians(np.asarray(header.angle_deg, dtype=np.float64)[used])
+        kk, pp = curvature(disp, header.odometer_radius_m, angles)
+        moved = np.any(disp != 0.0, axis=1) & (disp.sum(axis=1) != 0.0)
+        k = np.where(moved, kk, np.nan)
+        phi = np.where(moved, np.degrees(pp), np.nan)
+    else:
+        used[:] = False
+    od = header.pipe_outer_diameter_m if outer_diameter_m is None else outer_diameter_m
+    od = float(od) if od and od > 0 else 0.0
+    roll = np.asarray(roll_deg, dtype=np.float64)
+    valid = np.ones(m, bool) if imu_valid is None else np.asarray(imu_valid, bool)
+    direction = np.where(valid & np.isfinite(roll), (phi + roll) % 360.0, np.nan)
+    direction[direction >= 360.0] = 0.0  # a tiny negative sum wraps to 360.0
+    return CurvatureProfile(
+        k=k, phi_deg=phi, k_smooth=moving_average(k, smooth_window),
+        k_median=running_median(k, median_window), direction_deg=direction,
+        strain=k * od / 2.0 if od > 0 else np.full(m, np.nan),
+        smooth_window=smooth_window, median_window=median_window, outer_diameter_m=od,
+        used=used)
+
+
+@dataclass
+class AnalysisResult:
+    """Everything :func:`analyze` computed, and the files it wrote.
+
+    - ``header``, ``report``: of the image; ``records``: the records analysed (sorted,
+      repeats removed: ``duplicates`` of them).
+    - ``distance``: :class:`~odoscope.host.distance.Distances`; ``curvature``:
+      :class:`CurvatureProfile`; ``lap`` (M,) int: lap of every sample; ``lap_source``:
+      ``"truth"``, ``"lap_length"`` or ``"none"``.
+    - ``bends``: the bend list; ``match``: :class:`~odoscope.host.bends.BendMatch`
+      against the truth's elbows (None without truth).
+    - ``laps``: one dict per lap: ``lap``, ``samples``, ``start_m``, ``end_m``,
+      ``cnts_m`` (CntS covered), ``cntl_m`` (per odometer), ``truth_m`` (true length
+      or None), ``bends_found``, ``bends_expected`` / ``false_bends`` (None without
+      truth), ``max_curvature``, ``max_curvature_smooth``.
+    - ``flags``: counts of flagged records (``reverse``, ``qep_error``, ``imu_stale``,
+      ``overflow``), ``dropped_samples``, ``duplicate_records``.
+    - ``ideal``: the truth's curvature mapped onto CntS, ``(s_m, k)`` at every truth
+      step (None without truth), for plots; ``params``: the settings used;
+      ``files``: paths written (empty without ``out_dir``).
+    """
+
+    header: SessionHeader
+    report: DecodeReport
+    records: np.ndarray
+    duplicates: int
+    distance: Distances
+    curvature: CurvatureProfile
+    lap: np.ndarray
+    lap_source: str
+    bends: list[Bend]
+    match: BendMatch | None
+    laps: list[dict]
+    flags: dict[str, int]
+    ideal: tuple[np.ndarray, np.ndarray] | None
+    params: dict
+    files: list[Path] = field(default_factory=list)
+
+    def bends_in_lap(self, lap: int) -> list[Bend]:
+        return [b for b in self.bends if b.lap == lap]
+
+    def file(self, name: str) -> Path:
+        """The written file called ``name`` (e.g. ``"report.json"``)."""
+        for p in self.files:
+            if p.name == name:
+                return p
+        raise KeyError(name)
+
+    def summary(self) -> dict:
+        """The content of ``report.json`` (JSON-ready, NaN as null)."""
+        r = self.report
+        k = self.curvature.k
+        out = {
+            "header": self.header.to_dict(),
+            "decode": {
+                "summary": r.summary(), "pages": r.pages, "header_pages": r.header_pages,
+                "data_pages": r.data_pages, "erased_pages": r.erased_pages,
+                "bad_pages": len(r.bad_pages), "missing_page_seqs": r.missing_page_seqs,
+                "records": r.records, "truncated_bytes": r.truncated_bytes,
+                "errors": list(r.errors),
+            },
+            "flags": dict(self.flags),
+            "distance": self.distance.to_dict(),
+            "curvature": {
+                "odometers_used": [int(i) for i in np.flatnonzero(self.curvature.used)],
+                "max_1_m": _nanmax(k),
+                "max_smooth_1_m": _nanmax(self.curvature.k_smooth),
+                "max_median_1_m": _nanmax(self.curvature.k_median),
+                "undefined_samples": int(np.count_nonzero(~np.isfinite(k))),
+                "smooth_window": self.curvature.smooth_window,
+                "median_window": self.curvature.median_window,
+                "outer_diameter_m": self.curvature.outer_diameter_m or None,
+                "max_strain": _nanmax(self.curvature.strain),
+            },
+            "lap_source": self.lap_source,
+            "laps": self.laps,
+            "bends": {
+                "count": len(self.bends),
+                "per_lap": {str(lap["lap"]): [b.to_dict() for b in self.bends_in_lap(lap["lap"])]
+                            for lap in self.laps},
+            },
+            "match": self.match.to_dict() if self.match is not None else None,
+            "params": self.params,
+            "files": sorted(p.name for p in self.files),
+        }
+        return _jsonable(out)
+
+
+def _nanmax(x: np.ndarray) -> float | None:
+    return float(np.nanmax(x)) if x.size and np.isfinite(x).any() else None
+
+
+def _jsonable(x):
+    """Plain JSON values: numpy scalars and arrays converted, NaN and inf as None."""
+    if isinstance(x, dict):
+        return {str(k): _jsonable(v) for k, v in x.items()}
+    if isinstance(x, list | tuple):
+        return [_jsonable(v) for v in x]
+    if isinstance(x, np.ndarray):
+        return _jsonable(x.tolist())
+    if isinstance(x, np.generic):
+        x = x.item()
+    if isinstance(x, float) and not math.isfinite(x):
+        return None
+    if isinstance(x, Path):
+        return str(x)
+    return x
+
+
+def _laps(dist: Distances, truth: Truth | None, lap_length_m: float | None
+          ) -> tuple[np.ndarray, str]:
+    m = dist.n_samples
+    if truth is not None and len(truth.time_s):
+        return np.asarray(truth.lap)[truth_step_at(truth, dist.time_s)].astype(np.int64), \
+            "truth"
+    if lap_length_m is not None:
+        if not lap_length_m > 0:
+            raise ValueError(f"lap_length_m must be positive, not {lap_length_m}")
+        before = dist.cnts_m - dist.ds_m  # CntS at the start of each sample's interval
+        return np.maximum(np.floor(before / lap_length_m), 0).astype(np.int64), "lap_length"
+    return np.zeros(m, np.int64), "none"
+
+
+def _lap_rows(dist: Distances, prof: CurvatureProfile, lap: np.ndarray, bends: list[Bend],
+              match: BendMatch | None, truth: Truth | None) -> list[dict]:
+    rows = []
+    expected = per_lap = None
+    if match is not None:
+        per_lap = match.per_lap()
+        expected = {}
+        for e in match.elbows:
+            expected[e.lap] = expected.get(e.lap, 0) + 1
+    for lp in np.unique(lap):
+        sel = np.flatnonzero(lap == lp)
+        a, b = int(sel[0]), int(sel[-1])
+        start = float(dist.cnts_m[a] - dist.ds_m[a])
+        cntl_start = dist.cntl_m[a] - dist.displacement_m[a]
+        row = {
+            "lap": int(lp), "samples": len(sel), "start_m": start,
+            "end_m": float(dist.cnts_m[b]), "cnts_m": float(dist.cnts_m[b]) - start,
+            "cntl_m": [float(x) for x in dist.cntl_m[b] - cntl_start],
+            "truth_m": None, "bends_found": sum(1 for x in bends if x.lap == lp),
+            "bends_expected": None, "false_bends": None,
+            "max_curvature": _nanmax(prof.k[sel]),
+            "max_curvature_smooth": _nanmax(prof.k_smooth[sel]),
+        }
+        if truth is not None:
+            in_lap = np.asarray(truth.lap) == lp
+            if in_lap.any():
+                dl = np.asarray(truth.distance_m)[in_lap]
+                row["truth_m"] = float(dl.max() - dl.min())
+        if per_lap is not None and expected is not None:
+            row["bends_expected"] = expected.get(int(lp), 0)
+            row["false_bends"] = per_lap.get(int(lp), {}).get("false_positives", 0)
+            row["hits"] = per_lap.get(int(lp), {}).get("hits", 0)
+        rows.append(row)
+    return rows
+
+
+def analyze(
+    image: Image,
+    truth: Truth | None = None,
+    out_dir: str | Path | None = None,
+    *,
+    progress: Progress | None = None,
+    header: SessionHeader | None = None,
+    lap_length_m: float | None = None,
+    outer_diameter_m: float | None = None,
+    smooth_window: int = 20,
+    bend_params: BendParams | None = None,
+    match_tolerance_m: float = 0.5,
+    plots: bool = True,
+) -> AnalysisResult:
+    """Analyse a decoded image; write the outputs to ``out_dir`` when given.
+
+    Args:
+        image: from :func:`odoscope.host.format.read_image` (records in any order;
+            repeated ``sample_index`` values are dropped, the first kept).
+        truth: the simulated run's truth: adds errors, laps, ideal curvature and the
+            match of the bends against its elbows.
+        out_dir: folder for ``report.json``, ``bends.csv``, ``samples.csv`` and the PNGs
+            (created if needed); None writes nothing.
+        progress: ``progress(stage, fraction)`` called as the work advances, fraction
+            of the whole analysis in [0, 1], ending with ``("done", 1.0)``.
+        header: calibration to use instead of ``image.header`` (needed when the image
+            has no intact session header).
+        lap_length_m: without truth, cut laps every ``lap_length_m`` metres of CntS.
+        outer_diameter_m: pipe OD for the strain, instead of the header's.
+        smooth_window: samples of the moving average (paper: 20).
+        bend_params: bend detector settings (see :class:`~odoscope.host.bends.BendParams`).
+        match_tolerance_m: centre distance within which a bend matches an elbow.
+        plots: write the PNGs (with ``out_dir``).
+
+    Raises:
+        FormatError: the image has no session header and none is given.
+        ValueError: a parameter out of range.
+    """
+    report = progress or (lambda stage, fraction: None)
+    hdr = header or image.header
+    if hdr is None:
+        raise FormatError("the image has no intact session header, so the calibration is "
+                          "unknown; pass header=")
+    params = bend_params or BendParams()
+    report("distance", 0.0)
+    records, dups = unique_records(np.sort(image.records, order="sample_index")
+                                   if len(image.records) else image.records)
+    dist = distances(hdr, records, truth)
+    report("curvature", 0.15)
+    imu_valid = (records["status"].astype(np.int64) & Status.IMU_STALE) == 0
+    prof = curvature_profile(hdr, dist, records["imu_roll"], imu_valid,
+                             smooth_window=smooth_window, median_window=params.median_window,
+                             outer_diameter_m=outer_diameter_m)
+    report("bends", 0.35)
+    lap, lap_source = _laps(dist, truth, lap_length_m)
+    used = prof.used
+    bends = detect_bends(
+        dist.cnts_m, prof.k, phi_deg=prof.phi_deg, direction_deg=prof.direction_deg,
+        laps=lap, sample_index=dist.sample_index, true_m=dist.truth_m,
+        odometer_angles_deg=[a for a, u in zip(hdr.angle_deg, used, strict=True) if u],
+        odometer_radius_m=hdr.odometer_radius_m, k_median=prof.k_median, params=params)
+    match = (match_bends(bends, truth.features, tolerance_m=match_tolerance_m)
+             if truth is not None else None)
+    ideal = None
+    if truth is not None and dist.n_samples >= 2:
+        ideal = (np.interp(truth.time_s, dist.time_s, dist.cnts_m),
+                 np.asarray(truth.curvature, dtype=np.float64))
+    status = records["status"].astype(np.int64)
+    flags = {f.name.lower(): int(np.count_nonzero(status & f)) for f in Status}
+    flags["dropped_samples"] = dist.n_dropped
+    flags["duplicate_records"] = dups
+    result = AnalysisResult(
+        header=hdr, report=image.report, records=records, duplicates=dups, distance=dist,
+        curvature=prof, lap=lap, lap_source=lap_source, bends=bends, match=match,
+        laps=_lap_rows(dist, prof, lap, bends, match, truth), flags=flags, ideal=ideal,
+        params={"smooth_window": smooth_window, "bend": params.__dict__.copy(),
+                "match_tolerance_m": match_tolerance_m, "lap_length_m": lap_length_m,
+                "outer_diameter_m": prof.outer_diameter_m or None})
+    if out_dir is not None:
+        out = Path(out_dir)
+        out.mkdir(parents=True, exist_ok=True)
+        report("tables", 0.5)
+        result.files.append(write_bends_csv(result, out / "bends.csv"))
+        result.files.append(write_samples_csv(result, out / "samples.csv"))
+        if plots:
+            from . import plots as plotting
+
+            def sub(stage: str, fraction: float) -> None:
+                report(stage, 0.6 + 0.4 * fraction)
+
+            result.files.extend(plotting.plot_all(result, out, progress=sub))
+        path = out / "report.json"
+        result.files.append(path)
+        path.write_text(json.dumps(result.summary(), indent=2, allow_nan=False) + "\n")
+    report("done", 1.0)
+    return result
+
+
+BEND_COLUMNS = ("number", "lap", "start_m", "end_m", "length_m", "arc_length_m",
+                "mean_curvature", "angle_deg", "radius_m", "direction_deg",
+                "tool_direction_deg", "peak_curvature", "first", "last", "first_sample",
+                "last_sample", "true_start_m", "true_end_m")
+
+
+def write_bends_csv(result: AnalysisResult, path: str | Path) -> Path:
+    """The bend list as CSV: one row per bend, columns :data:`BEND_COLUMNS` plus
+    ``elbow`` (index of the matched truth elbow among the truth's elbows, empty if
+    none or no truth). Units: metres, 1/m, degrees."""
+    path = Path(path)
+    matched = dict(result.match.pairs) if result.match is not None else {}
+    lines = [",".join((*BEND_COLUMNS, "elbow"))]
+    for i, b in enumerate(result.bends):
+        d = b.to_dict()
+        cells = []
+        for c in BEND_COLUMNS:
+            v = d[c]
+            cells.append("" if v is None else (f"{v:.6g}" if isinstance(v, float) else str(v)))
+        cells.append(str(matched[i]) if i in matched else "")
+        lines.append(",".join(cells))
+    path.write_text("\n".join(lines) + "\n")
+    return path
+
+
+def sample_columns(result: AnalysisResult) -> tuple[list[str], np.ndarray, list[str]]:
+    """(names, (M, C) float64 table, printf formats) of ``samples.csv``."""
+    d, p, rec = result.distance, result.curvature, result.records
+    n = d.n_odometers
+    cols: list[tuple[str, np.ndarray, str]] = [
+        ("record", np.arange(d.n_samples), "%d"),
+        ("sample_index", d.sample_index, "%d"),
+        ("position", d.position, "%d"),
+        ("status", rec["status"], "%d"),
+        ("lap", result.lap, "%d"),
+        ("time_s", d.time_s, "%.6f"),
+        ("cnts_m", d.cnts_m, "%.6f"),
+    ]
+    cols += [(f"cntl_{ODOMETER_LETTERS[i]}_m", d.cntl_m[:, i], "%.6f") for i in range(n)]
+    cols += [
+        ("k", p.k, "%.6g"), ("k_smooth", p.k_smooth, "%.6g"), ("k_median", p.k_median, "%.6g"),
+        ("phi_deg", p.phi_deg, "%.3f"), ("direction_deg", p.direction_deg, "%.3f"),
+        ("strain", p.strain, "%.6g"),
+        ("roll_deg", rec["imu_roll"], "%.4f"), ("pitch_deg", rec["imu_pitch"], "%.4f"),
+        ("yaw_deg", rec["imu_yaw"], "%.4f"),
+    ]
+    if d.truth_m is not None:
+        cols.append(("truth_m", d.truth_m, "%.6f"))
+    names = [c[0] for c in cols]
+    table = np.column_stack([np.asarray(c[1], dtype=np.float64) for c in cols]) \
+        if d.n_samples else np.zeros((0, len(cols)))
+    return names, table, [c[2] for c in cols]
+
+
+def write_samples_csv(result: AnalysisResult, path: str | Path) -> Path:
+    """The per-sample table as CSV (columns from :func:`sample_columns`: record,
+    sample_index, position, status, lap, time_s, cnts_m, cntl_<A..>_m, k, k_smooth,
+    k_median, phi_deg, direction_deg, strain, roll/pitch/yaw_deg, [truth_m]); NaN is
+    written as ``nan``."""
+    path = Path(path)
+    names, table, fmts = sample_columns(result)
+    with open(path, "w") as f:
+        f.write(",".join(names) + "\n")
+        if len(table):
+            np.savetxt(f, table, fmt=fmts, delimiter=",")
+    return path
