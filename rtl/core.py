@@ -1,0 +1,125 @@
+"""The sampling core: N quadrature decoders, their counters, the any-odometer trigger
+and the record builder, wired together.
+
+``arm`` starts a session (cycle 0; ``sd`` and ``enable_mask`` are latched there and
+hold for the whole session), ``stop`` ends it; counts and samples happen only while
+armed. The semantics are those of :mod:`odoscope.sim.golden`, which is the reference
+the core is verified against bit for bit (tests/test_cocotb_core.py), with the decoder
+latency :func:`odoscope.rtl.quadrature.latency` between an encoder pin edge and its
+count.
+
+Ref: paper sec. 2.3.1, Fig. 13 (QEP modules, long and short counters, storage of the
+     long counters and the IMU data at every distance-sampling event).
+"""
+
+from __future__ import annotations
+
+from amaranth.hdl import Cat, Module, Signal
+from amaranth.lib import stream, wiring
+from amaranth.lib.wiring import In, Out
+
+from .counters import OdometerCounters
+from .quadrature import QuadratureDecoder
+from .record_builder import RecordBuilder
+from .trigger import DistanceTrigger
+
+__all__ = ["SamplingCore"]
+
+
+class SamplingCore(wiring.Component):
+    """Generic in ``n_odometers`` (1..16), ``long_width`` (<= 32), ``short_width`` (Sd up
+    to ``2**(short_width-1) - 1`` counts), ``filter_width``, ``fifo_depth`` (records).
+
+    Ports: ``enc_a``, ``enc_b`` (N bits each, asynchronous encoder pins); ``arm``,
+    ``stop`` (strobes); ``sd``, ``enable_mask``, ``filter_cycles``, ``imu_timeout``
+    (configuration); IMU packet inputs; ``records`` (byte stream of packed records);
+    ``armed``, ``sample_count``, ``overflow_count``, ``records_written``,
+    ``qep_error_flags`` (N sticky, cleared at arm).
+    """
+
+    def __init__(self, n_odometers: int = 3, *, long_width: int = 32, short_width: int = 20,
+                 filter_width: int = 8, fifo_depth: int = 16) -> None:
+        if not 1 <= n_odometers <= 16:
+            raise ValueError(f"n_odometers must be in 1..16, not {n_odometers}")
+        self.n_odometers = n_odometers
+        self.long_width = long_width
+        self.short_width = short_width
+        self.filter_width = filter_width
+        self.fifo_depth = fifo_depth
+        n = n_odometers
+        super().__init__({
+            "enc_a": In(n),
+            "enc_b": In(n),
+            "arm": In(1),
+            "stop": In(1),
+            "sd": In(short_width - 1),
+            "enable_mask": In(n),
+            "filter_cycles": In(filter_width),
+            "imu_timeout": In(24),
+            "imu_valid": In(1),
+            "imu_roll": In(32),
+            "imu_pitch": In(32),
+            "imu_yaw": In(32),
+            "imu_counter": In(16),
+            "records": Out(stream.Signature(8)),
+            "armed": Out(1),
+            "sample_count": Out(32),
+            "overflow_count": Out(32),
+            "records_written": Out(32),
+            "qep_error_flags": Out(n),
+        })
+
+    def elaborate(self, platform) -> Module:
+        m = Module()
+        n = self.n_odometers
+        sd = Signal.like(self.sd)
+        enable_mask = Signal.like(self.enable_mask)
+        with m.If(self.arm):
+            m.d.sync += [self.armed.eq(1), sd.eq(self.sd), enable_mask.eq(self.enable_mask)]
+        with m.Elif(self.stop):
+            m.d.sync += self.armed.eq(0)
+
+        m.submodules.trigger = trigger = DistanceTrigger(n, self.short_width)
+        m.submodules.records = builder = RecordBuilder(n, self.long_width, self.fifo_depth)
+        errors = []
+        for i in range(n):
+            dec = QuadratureDecoder(self.filter_width)
+            cnt = OdometerCounters(self.long_width, self.short_width)
+            m.submodules[f"qep{i}"] = dec
+            m.submodules[f"counters{i}"] = cnt
+            m.d.comb += [
+                dec.a.eq(self.enc_a[i]),
+                dec.b.eq(self.enc_b[i]),
+                dec.filter_cycles.eq(self.filter_cycles),
+                dec.clear.eq(self.arm),
+                cnt.count.eq(dec.count),
+                cnt.enable.eq(self.armed),
+                cnt.arm.eq(self.arm),
+                cnt.sample.eq(trigger.sample),
+                trigger.short_next[i].eq(cnt.short_next),
+                builder.long_next[i].eq(cnt.long_next),
+                self.qep_error_flags[i].eq(dec.error_flag),
+            ]
+            errors.append(dec.error & self.armed)
+
+        m.d.comb += [
+            trigger.enable_mask.eq(enable_mask),
+            trigger.sd.eq(sd),
+            trigger.active.eq(self.armed & ~self.arm),
+            builder.arm.eq(self.arm),
+            builder.sample.eq(trigger.sample),
+            builder.reverse.eq(trigger.reverse),
+            builder.mask.eq(trigger.mask),
+            builder.qep_error.eq(Cat(*errors).any()),
+            builder.imu_valid.eq(self.imu_valid),
+            builder.imu_roll.eq(self.imu_roll),
+            builder.imu_pitch.eq(self.imu_pitch),
+            builder.imu_yaw.eq(self.imu_yaw),
+            builder.imu_counter.eq(self.imu_counter),
+            builder.imu_timeout.eq(self.imu_timeout),
+            self.sample_count.eq(builder.sample_count),
+            self.overflow_count.eq(builder.overflow_count),
+            self.records_written.eq(builder.records_written),
+        ]
+        wiring.connect(m, wiring.flipped(self.records), builder.records)
+        return m

@@ -1,0 +1,35 @@
+"""Gateware views of the flash-image layouts declared in :mod:`odoscope.host.format`.
+
+The record and page layouts are declared once, in host/; this module only translates
+them into ``amaranth.lib.data`` layouts. A :class:`~amaranth.lib.data.StructLayout`
+places its first member at bit 0, so the byte k of a packed value (bits 8k..8k+7)
+is byte k of the little-endian record the host decodes.
+"""
+
+from __future__ import annotations
+
+from amaranth.hdl import signed, unsigned
+from amaranth.lib import data
+
+from odoscope.host import format as fmt
+
+__all__ = ["record_struct", "struct_from"]
+
+
+def _shape(f: fmt.Field):
+    base = signed(f.bits) if f.signed else unsigned(f.bits)
+    if f.count > 1 or f.vector:
+        return data.ArrayLayout(base, f.count)
+    return base
+
+
+def struct_from(layout: fmt.Layout) -> data.StructLayout:
+    """The ``StructLayout`` of a host layout: same fields, same order, same widths."""
+    struct = data.StructLayout({f.name: _shape(f) for f in layout.fields})
+    assert struct.size == 8 * layout.size
+    return struct
+
+
+def record_struct(n_odometers: int) -> data.StructLayout:
+    """The record of ``n_odometers`` odometers (``fmt.record_layout``) as a StructLayout."""
+    return struct_from(fmt.record_layout(n_odometers))

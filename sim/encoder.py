@@ -1,0 +1,112 @@
+"""Quadrature encoder waveforms: from counts to A/B pin levels, with faults.
+
+A :class:`QuadratureWaveform` is one odometer's pin transitions: at clock cycle
+``cycle[k]`` the pins take the levels ``a[k]``, ``b[k]``. It is built from the counts
+the decoder must deliver (so a pin edge leads its count by the decoder latency), and
+can be given glitches (pulses shorter than the filter, which must not count) and
+illegal transitions (both channels at once, which must count nothing and raise the
+error flag). :meth:`expected_counts` is then what the decoder must deliver, as a
+cycle-level :class:`~odoscope.sim.streams.CountStream` for the golden model.
+
+The same waveform drives amaranth.sim testbenches (:meth:`levels`, one entry per
+clock) and the cocotb bus model (:mod:`odoscope.sim.cocotb_encoder`).
+
+Gray sequence, forward (A leads B): (0,0) -> (1,0) -> (1,1) -> (0,1) -> (0,0).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .streams import CountStream
+
+__all__ = ["GRAY", "QuadratureWaveform", "expected_stream"]
+
+GRAY = ((0, 0), (1, 0), (1, 1), (0, 1))
+
+
+@dataclass
+class QuadratureWaveform:
+    """Pin transitions of one encoder, sorted by cycle, with what they should decode to.
+
+    ``count_cycles``/``count_steps``: the counts the decoder must deliver (cycle at the
+    decoder output, +1/-1); ``error_cycles``: the cycles in which it must flag an
+    illegal transition. ``latency`` is the pin-to-count delay the waveform was built for.
+    """
+
+    cycle: np.ndarray
+    a: np.ndarray
+    b: np.ndarray
+    latency: int
+    count_cycles: np.ndarray
+    count_steps: np.ndarray
+    error_cycles: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))
+    start: tuple[int, int] = GRAY[0]
+
+    @classmethod
+    def from_counts(cls, cycles: np.ndarray, steps: np.ndarray, latency: int,
+                    start_state: int = 0) -> QuadratureWaveform:
+        """Pins for counts at decoder-output ``cycles`` (+1/-1 ``steps``)."""
+        cycles = np.asarray(cycles, np.int64)
+        steps = np.asarray(steps, np.int64)
+        if len(cycles) and (np.any(np.diff(cycles) < 1) or cycles[0] - latency < 1):
+            raise ValueError("counts must be in distinct cycles after the decoder latency")
+        state = (start_state + np.cumsum(steps)) % 4
+        gray = np.array(GRAY)
+        return cls(cycles - latency, gray[state, 0], gray[state, 1], latency,
+                   cycles, steps, start=GRAY[start_state % 4])
+
+    def _replace(self, **changes) -> QuadratureWaveform:
+        return dataclasses.replace(self, **changes)
+
+    def with_illegal(self, k: int) -> QuadratureWaveform:
+        """Merge count k+1 into count k's cycle: both channels change at once there.
+        Both counts vanish from the expectation and an error is expected instead."""
+        if not 0 <= k < len(self.count_cycles) - 1 or self.count_steps[k] != \
+                self.count_steps[k + 1]:
+            raise ValueError("an illegal transition needs two consecutive same-direction counts")
+        keep = np.ones(len(self.cycle), bool)
+        keep[k] = False  # the pins jump straight to the state after count k+1
+        cyc = self.cycle.copy()
+        cyc[k + 1] = self.cycle[k]
+        ck = np.ones(len(self.count_cycles), bool)
+        ck[[k, k + 1]] = False
+        errors = np.sort(np.append(self.error_cycles, self.count_cycles[k]))
+        return self._replace(cycle=cyc[keep], a=self.a[keep], b=self.b[keep],
+                             count_cycles=self.count_cycles[ck],
+                             count_steps=self.count_steps[ck], error_cycles=errors)
+
+    def with_glitch(self, at: int, width: int, channel: str) -> QuadratureWaveform:
+        """A pulse of ``width`` cycles on ``channel`` ('a' or 'b') starting at pin cycle
+        ``at``; it must lie between transitions, ``width`` clear of the next one."""
+        i = int(np.searchsorted(self.cycle, at, "right"))
+        prev_a, prev_b = self.start if i == 0 else (int(self.a[i - 1]), int(self.b[i - 1]))
+        nxt = self.cycle[i] if i < len(self.cycle) else np.iinfo(np.int64).max
+        if at + width + 2 >= nxt or (i and at <= self.cycle[i - 1] + 2):
+            raise ValueError("a glitch must lie clear of the pin transitions around it")
+        flip_a, flip_b = (1, 0) if channel == "a" else (0, 1)
+        cyc = np.insert(self.cycle, i, [at, at + width])
+        a = np.insert(self.a, i, [prev_a ^ flip_a, prev_a])
+        b = np.insert(self.b, i, [prev_b ^ flip_b, prev_b])
+        return self._replace(cycle=cyc, a=a, b=b)
+
+    def levels(self, n_cycles: int) -> np.ndarray:
+        """(n_cycles, 2) pin levels per clock cycle, for amaranth.sim testbenches."""
+        idx = np.searchsorted(self.cycle, np.arange(n_cycles), "right") - 1
+        j = np.maximum(idx, 0)
+        out = np.empty((n_cycles, 2), np.uint8)
+        out[:, 0] = np.where(idx < 0, self.start[0], self.a[j] if len(j) and len(self.a) else 0)
+        out[:, 1] = np.where(idx < 0, self.start[1], self.b[j] if len(j) and len(self.b) else 0)
+        return out
+
+
+def expected_stream(waves: list[QuadratureWaveform], n_cycles: int) -> CountStream:
+    """The cycle-level count stream (period 1) the decoders of ``waves`` must deliver."""
+    counts = np.zeros((n_cycles, len(waves)), np.int32)
+    for i, w in enumerate(waves):
+        inside = w.count_cycles <= n_cycles
+        counts[w.count_cycles[inside] - 1, i] = w.count_steps[inside]
+    return CountStream(counts, 1)
