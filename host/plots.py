@@ -70,7 +70,7 @@ def envelope(x: np.ndarray, y: np.ndarray, buckets: int = MAX_BUCKETS
     hi = np.argmax(np.where(np.isnan(body), -np.inf, body), axis=1)
     lo = np.argmin(np.where(np.isnan(body), np.inf, body), axis=1)
     base = np.arange(nb) * size
-    idx = np.sort(np.concatenate([base + lo, base + hi, np.arange(nb * size, n)]))
+    idx = np.unique(np.concatenate([base + lo, base + hi, np.arange(nb * size, n)]))
     return x[idx], y[idx]
 
 
@@ -151,7 +151,8 @@ def plot_curvature_laps(result: AnalysisResult, path: str | Path, *,
                 ax.set_xlim(lo, hi)
             ax.set_ylabel(f"lap {lap}\nK (1/m)")
             ax.grid(alpha=0.3)
-        axes[0].legend(loc="upper right", fontsize=7, ncols=2)
+        if axes[0].get_legend_handles_labels()[0]:
+            axes[0].legend(loc="upper right", fontsize=7, ncols=2)
         axes[0].set_title("Curvature per lap")
         axes[-1].set_xlabel("CntS (m)")
         target = path if page_no == 0 else path.with_name(f"{path.stem}_{page_no + 1}.png")
@@ -198,7 +199,8 @@ def plot_bends(result: AnalysisResult, path: str | Path) -> Path:
     ax.set_ylabel("K (1/m)")
     ax.set_title(f"Detected bends: {len(result.bends)}")
     ax.grid(alpha=0.3)
-    ax.legend(loc="upper right", fontsize=8)
+    if ax.get_legend_handles_labels()[0]:
+        ax.legend(loc="upper right", fontsize=8)
     return _save(fig, path)
 
 

@@ -1,0 +1,254 @@
+"""analyze(): the curvature profile, laps, tables, report.json, and the paper's circuit."""
+
+# Ref: paper sec. 2.2 eqs. 14-17, sec. 3 Figs. 21-25, Table 4.
+
+import csv
+import json
+
+import numpy as np
+import pytest
+from test_host_distance import ELBOW_45, K_ELBOW, R_ODO, synthetic_run
+
+from odoscope.host.analysis import analyze, moving_average
+from odoscope.host.format import DecodeReport, FormatError, Image, Status
+
+SEGMENTS = [(1.0, 0.0), (ELBOW_45, K_ELBOW), (1.5, 0.0), (ELBOW_45, K_ELBOW), (1.0, 0.0)]
+
+
+def image_of(h, rec):
+    return Image(h, rec, DecodeReport(records=len(rec)))
+
+
+@pytest.fixture(scope="module")
+def elbows():
+    return synthetic_run(SEGMENTS, direction_deg=120.0, roll_deg=45.0)
+
+
+def test_analyze_writes_every_file(tmp_path, elbows):
+    h, rec, truth = elbows
+    result = analyze(image_of(h, rec), truth, tmp_path)
+    names = {p.name for p in result.files}
+    assert names == {"report.json", "bends.csv", "samples.csv", "long_counters.png",
+                     "curvature_laps.png", "attitude.png", "bends.png",
+                     "distance_errors.png"}
+    for p in result.files:
+        assert p.parent == tmp_path
+        assert p.stat().st_size > 0
+    assert result.file("report.json") == tmp_path / "report.json"
+
+
+def test_report_json_has_the_expected_keys_and_values(tmp_path, elbows):
+    h, rec, truth = elbows
+    result = analyze(image_of(h, rec), truth, tmp_path)
+    rep = json.loads((tmp_path / "report.json").read_text())
+    assert set(rep) == {"header", "decode", "flags", "distance", "curvature", "lap_source",
+                        "laps", "bends", "match", "params", "files"}
+    assert rep["header"]["n_odometers"] == 3
+    assert rep["decode"]["records"] == len(rec)
+    assert rep["flags"] == {"reverse": 0, "qep_error": 0, "imu_stale": 0, "overflow": 0,
+                            "dropped_samples": 0, "duplicate_records": 0}
+    assert rep["distance"]["samples"] == len(rec)
+    assert rep["distance"]["cnts_total_m"] == pytest.approx(len(rec) * 0.01)
+    assert rep["distance"]["errors"]["truth_total_m"] == pytest.approx(truth.total_distance_m)
+    assert rep["lap_source"] == "truth"
+    assert rep["bends"]["count"] == 2
+    lap0 = rep["bends"]["per_lap"]["0"]
+    assert [b["number"] for b in lap0] == [1, 2]
+    assert all(abs(b["angle_deg"] - 45.0) < 5.0 for b in lap0)
+    assert rep["match"]["hits"] == 2
+    assert rep["match"]["misses"] == 0
+    assert rep["match"]["false_positives"] == 0
+    assert rep["laps"][0]["bends_found"] == 2
+    assert rep["laps"][0]["bends_expected"] == 2
+    assert rep["laps"][0]["false_bends"] == 0
+    assert rep["curvature"]["max_median_1_m"] == pytest.approx(K_ELBOW, rel=0.02)
+    assert rep["params"]["bend"]["median_window"] == 15
+    assert "report.json" in rep["files"]
+    assert result.summary() == rep
+
+
+def test_samples_csv_holds_one_row_per_record(tmp_path, elbows):
+    h, rec, truth = elbows
+    result = analyze(image_of(h, rec), truth, tmp_path, plots=False)
+    with open(tmp_path / "samples.csv") as f:
+        rows = list(csv.DictReader(f))
+    assert len(rows) == len(rec)
+    assert list(rows[0]) == ["record", "sample_index", "position", "status", "lap", "time_s",
+                             "cnts_m", "cntl_A_m", "cntl_B_m", "cntl_C_m", "k", "k_smooth",
+                             "k_median", "phi_deg", "direction_deg", "strain", "roll_deg",
+                             "pitch_deg", "yaw_deg", "truth_m"]
+    np.testing.assert_allclose([float(r["cnts_m"]) for r in rows], result.distance.cnts_m)
+    np.testing.assert_allclose([float(r["k"]) for r in rows], result.curvature.k, rtol=1e-5)
+    with open(tmp_path / "bends.csv") as f:
+        brows = list(csv.DictReader(f))
+    assert len(brows) == 2
+    assert [r["elbow"] for r in brows] == ["0", "1"]
+    assert float(brows[0]["radius_m"]) == pytest.approx(0.381, rel=0.05)
+
+
+def test_strain_is_curvature_times_half_the_outer_diameter(elbows):
+    h, rec, truth = elbows
+    result = analyze(image_of(h, rec), truth)
+    p = result.curvature
+    inside = np.flatnonzero(p.k_median > 2.0)
+    np.testing.assert_allclose(p.strain[inside], p.k[inside] * 0.27305 / 2)
+    assert result.files == []
+    other = analyze(image_of(h, rec), truth, outer_diameter_m=0.5).curvature
+    np.testing.assert_allclose(other.strain[inside], other.k[inside] * 0.25)
+
+
+def test_strain_without_an_outer_diameter_is_unknown():
+    h, rec, _ = synthetic_run(SEGMENTS, od=0.0)
+    result = analyze(image_of(h, rec))
+    assert np.all(np.isnan(result.curvature.strain))
+    assert result.summary()["curvature"]["max_strain"] is None
+
+
+def test_absolute_direction_is_phi_plus_roll_wrapped(elbows):
+    h, rec, truth = elbows
+    p = analyze(image_of(h, rec), truth).curvature
+    inside = np.flatnonzero(p.k_median > 2.0)
+    np.testing.assert_allclose(p.phi_deg[inside], 75.0, atol=1.0)
+    np.testing.assert_allclose(p.direction_deg[inside], 120.0, atol=1.0)
+    h2, rec2, _ = synthetic_run(SEGMENTS, direction_deg=350.0, roll_deg=40.0)
+    p2 = analyze(image_of(h2, rec2)).curvature
+    ok = np.isfinite(p2.direction_deg)
+    assert np.all((p2.direction_deg[ok] >= 0.0) & (p2.direction_deg[ok] < 360.0))
+    inside = np.flatnonzero(p2.k_median > 2.0)
+    err = (p2.direction_deg[inside] - 350.0 + 180.0) % 360.0 - 180.0
+    assert np.max(np.abs(err)) < 1.0
+
+
+def test_stale_imu_leaves_the_direction_unknown(elbows):
+    h, rec, _ = elbows
+    stale = rec.copy()
+    stale["status"] = int(Status.IMU_STALE)
+    result = analyze(image_of(h, stale))
+    assert np.all(np.isnan(result.curvature.direction_deg))
+    assert np.isnan(result.bends[0].direction_deg)
+    assert result.bends[0].tool_direction_deg == pytest.approx(75.0, abs=2.0)
+    assert result.flags["imu_stale"] == len(rec)
+
+
+def test_moving_average_is_the_papers_20_sample_window():
+    x = np.zeros(100)
+    x[50:] = 1.0
+    y = moving_average(x, 20)
+    assert y[39] == 0.0
+    assert y[50] == pytest.approx(0.5)
+    assert y[60] == 1.0
+    assert moving_average(np.array([1.0, np.nan, 3.0]), 3)[1] == 2.0
+
+
+def test_disabled_odometer_is_left_out_of_the_curvature():
+    h, rec, truth = synthetic_run(SEGMENTS, n=4, enable_mask=0b1011, direction_deg=30.0)
+    rec = rec.copy()
+    rec["long"][:, 2] = 0  # a disabled odometer's counter carries no information here
+    result = analyze(image_of(h, rec), truth)
+    np.testing.assert_array_equal(result.curvature.used, [True, True, False, True])
+    assert len(result.bends) == 2
+    assert all(abs(b.angle_deg - 45.0) < 5.0 for b in result.bends)
+
+
+def test_fewer_than_three_enabled_odometers_give_no_curvature():
+    h, rec, _ = synthetic_run(SEGMENTS, enable_mask=0b011)
+    result = analyze(image_of(h, rec))
+    assert np.all(np.isnan(result.curvature.k))
+    assert result.bends == []
+    assert result.summary()["curvature"]["odometers_used"] == []
+
+
+def test_laps_come_from_truth_then_lap_length_then_one_segment(elbows):
+    h, rec, truth = elbows
+    truth2 = type(truth)(**{**truth.__dict__})
+    truth2.lap = (truth.distance_m >= 2.0).astype(np.int64)
+    r = analyze(image_of(h, rec), truth2)
+    assert r.lap_source == "truth"
+    assert [row["lap"] for row in r.laps] == [0, 1]
+    assert [b.lap for b in r.bends] == [0, 1]
+    r = analyze(image_of(h, rec), lap_length_m=1.5)
+    assert r.lap_source == "lap_length"
+    assert [row["lap"] for row in r.laps] == [0, 1, 2]
+    assert r.laps[1]["start_m"] == pytest.approx(1.5)
+    assert r.laps[0]["bends_expected"] is None
+    assert analyze(image_of(h, rec)).lap_source == "none"
+    with pytest.raises(ValueError, match="lap_length_m must be positive, not 0"):
+        analyze(image_of(h, rec), lap_length_m=0)
+
+
+def test_progress_is_monotonic_and_ends_done(tmp_path, elbows):
+    h, rec, truth = elbows
+    seen = []
+    analyze(image_of(h, rec), truth, tmp_path, progress=lambda s, f: seen.append((s, f)))
+    fractions = [f for _, f in seen]
+    assert fractions == sorted(fractions)
+    assert seen[0] == ("distance", 0.0)
+    assert seen[-1] == ("done", 1.0)
+    assert {"curvature", "bends", "tables"} <= {s for s, _ in seen}
+
+
+def test_missing_header_needs_one_given():
+    h, rec, _ = synthetic_run([(0.5, 0.0)])
+    with pytest.raises(FormatError, match="no intact session header"):
+        analyze(Image(None, rec, DecodeReport()))
+    assert analyze(Image(None, rec, DecodeReport()), header=h).distance.n_samples == len(rec)
+
+
+def test_unsorted_and_repeated_records_are_put_in_order(elbows):
+    h, rec, truth = elbows
+    shuffled = np.concatenate([rec[200:], rec[:200], rec[10:12]])
+    r = analyze(image_of(h, shuffled), truth)
+    assert r.duplicates == 2
+    assert r.flags["duplicate_records"] == 2
+    np.testing.assert_array_equal(r.distance.sample_index, np.arange(len(rec)))
+    assert len(r.bends) == 2
+
+
+def test_dropped_and_reverse_samples_are_counted_and_bends_survive(elbows):
+    h, rec, truth = elbows
+    keep = np.ones(len(rec), bool)
+    keep[[20, 21, 22, 150]] = False
+    part = rec[keep].copy()
+    part["status"][[20, 147]] = int(Status.OVERFLOW)
+    r = analyze(image_of(h, part), truth)
+    assert r.flags["dropped_samples"] == 4
+    assert r.flags["overflow"] == 2
+    assert len(r.bends) == 2
+    assert all(abs(b.angle_deg - 45.0) < 5.0 for b in r.bends)
+    back = np.concatenate([rec[:50], rec[48::-1][:5]]).copy()
+    back["sample_index"] = np.arange(len(back))
+    back["position"][50:] = np.arange(49, 44, -1)
+    back["status"][50:] = int(Status.REVERSE)
+    back["timestamp"][50:] = rec["timestamp"][50:55]
+    r = analyze(image_of(h, back))
+    assert r.flags["reverse"] == 5
+    assert r.distance.cnts_total_m == pytest.approx(0.45)
+    assert np.nanmax(r.curvature.k[50:]) < 0.1  # reverse travel on a straight: K ~ 0
+
+
+def test_empty_image_gives_an_empty_analysis(tmp_path, elbows):
+    h, rec, _ = elbows
+    r = analyze(image_of(h, rec[:0]), out_dir=tmp_path)
+    assert r.bends == []
+    assert r.distance.n_samples == 0
+    assert json.loads((tmp_path / "report.json").read_text())["distance"]["samples"] == 0
+
+
+@pytest.mark.slow
+def test_paper_circuit_finds_every_elbow_and_nothing_on_the_straights():
+    pig = pytest.importorskip("odoscope.sim.pig")
+    pipeline = pytest.importorskip("odoscope.sim.pipeline")
+    golden = pytest.importorskip("odoscope.sim.golden")
+    laps = 3
+    run = pig.simulate_run(pipeline.load_pipeline("paper-test-circuit"), laps=laps,
+                           n_odometers=3, sampling_mm=10.0, slip="paper", seed=1)
+    records = golden.run(run.header, run.counts, run.imu)
+    r = analyze(image_of(run.header, records), run.truth)
+    assert r.match is not None
+    per_lap = r.match.per_lap()
+    for lap in range(laps):
+        assert per_lap[lap]["elbows"] == 8
+        assert per_lap[lap]["hits"] == 8, per_lap
+        assert per_lap[lap]["false_positives"] == 0, per_lap
+    assert np.max(np.abs(r.match.centre_errors_m)) < 0.1
+    assert R_ODO > 0
