@@ -3,7 +3,15 @@
 Imports without amaranth or cocotb.
 """
 
+from .curvature import curvature
 from .format import FormatError, Image, SessionHeader, read_image
 
 __version__ = "0.1.0"
-__all__ = ["FormatError", "Image", "SessionHeader", "__version__", "read_image"]
+__all__ = [
+    "FormatError",
+    "Image",
+    "SessionHeader",
+    "__version__",
+    "curvature",
+    "read_image",
+]
