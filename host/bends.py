@@ -274,7 +274,9 @@ class BendMatch:
     the nearest non-elbow feature within the tolerance in ``false_positive_at``, kind
     or None). ``centre_errors_m``, ``start_errors_m``, ``end_errors_m`` (per pair):
     detected minus true, metres, on the truth positions of the bends when known
-    (else on CntS); ``angle_errors_deg``: detected minus true angle.
+    (else on CntS); ``angle_errors_deg``: detected minus true angle;
+    ``direction_errors_deg``: detected minus true direction wrapped to [-180, 180)
+    (NaN where the bend's direction is unknown).
     """
 
     elbows: list[Feature]
@@ -287,6 +289,7 @@ class BendMatch:
     start_errors_m: np.ndarray
     end_errors_m: np.ndarray
     angle_errors_deg: np.ndarray
+    direction_errors_deg: np.ndarray
     tolerance_m: float
     on_truth_positions: bool = field(default=True)
 
@@ -335,6 +338,8 @@ class BendMatch:
             "start_error_m": stats(self.start_errors_m),
             "end_error_m": stats(self.end_errors_m),
             "angle_error_deg": stats(self.angle_errors_deg),
+            "direction_error_deg": stats(self.direction_errors_deg[
+                np.isfinite(self.direction_errors_deg)]),
             "missed": [asdict(self.elbows[j]) for j in self.misses],
             "false_positive_bends": [
                 {"number": self.bends[i].number, "lap": self.bends[i].lap,
@@ -403,4 +408,7 @@ def match_bends(bends: Sequence[Bend], features: Sequence[Feature], *,
         end_errors_m=be[pi] - ee[pj] if len(pi) else np.zeros(0),
         angle_errors_deg=(np.array([bends[i].angle_deg - elbows[j].angle_deg
                                     for i, j in pairs]) if pairs else np.zeros(0)),
+        direction_errors_deg=np.array(
+            [(bends[i].direction_deg - elbows[j].direction_deg + 180.0) % 360.0 - 180.0
+             for i, j in pairs], dtype=np.float64),
         tolerance_m=tolerance_m, on_truth_positions=on_truth and bool(bends))

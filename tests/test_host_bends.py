@@ -171,6 +171,7 @@ def test_match_counts_hits_misses_and_false_positives():
     np.testing.assert_allclose(m.centre_errors_m, [0.015, 0.04])
     np.testing.assert_allclose(m.start_errors_m, [0.02, 0.05])
     np.testing.assert_allclose(m.angle_errors_deg, [-1.0, -1.0])
+    np.testing.assert_allclose(m.direction_errors_deg, [0.0, 0.0])
     assert m.per_lap() == {0: {"elbows": 2, "hits": 1, "misses": 1, "false_positives": 1},
                            1: {"elbows": 1, "hits": 1, "misses": 0, "false_positives": 0}}
     d = m.to_dict()
