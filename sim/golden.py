@@ -33,6 +33,10 @@ to produce a (REVERSE) sample; back-and-forth jitter below Sd produces none, and
 ``position x Sd`` (the paper's CntS) follows the net forward progress. Disabled
 odometers (``enable_mask``) count in their long counters but never trigger.
 
+``Status.QEP_ERROR`` is set in a record when a decoder flagged an illegal transition
+in a cycle after the previous sample and up to and including this one
+(``qep_error_cycles``: the cycles in which any decoder's error strobe fired).
+
 IMU fields: a packet that completed in cycle c is visible to samples taken in cycles
 > c. A record holds the latest visible packet; ``imu_fresh`` is 1 if that packet is
 newer than the one in the previous record. ``Status.IMU_STALE`` is set when no packet
@@ -175,7 +179,8 @@ class GoldenModel:
         return (np.array(cycles, np.int64), np.array(masks, np.uint16),
                 np.array(forward, bool), odos)
 
-    def run(self, stream: CountStream, imu: ImuStream | None = None) -> np.ndarray:
+    def run(self, stream: CountStream, imu: ImuStream | None = None,
+            qep_error_cycles: np.ndarray | None = None) -> np.ndarray:
         """All records the gateware writes for ``stream`` and ``imu``, in order."""
         h = self.header
         cycles, masks, forward, odos = self.trigger_cycles(stream)
@@ -189,6 +194,11 @@ class GoldenModel:
             longs = np.stack([o.levels(cycles) for o in odos], axis=1)
             rec["long"] = (longs & 0xFFFFFFFF).astype(np.uint32).view(np.int32)
         status |= self._imu_fields(rec, cycles, imu)
+        if qep_error_cycles is not None and len(qep_error_cycles) and len(cycles):
+            errors = np.sort(np.asarray(qep_error_cycles, np.int64))
+            upto = np.searchsorted(errors, cycles, "right")
+            since = upto - np.concatenate([[0], upto[:-1]])
+            status |= np.where(since > 0, int(Status.QEP_ERROR), 0).astype(np.uint16)
         rec["status"] = status
         return rec
 
@@ -210,9 +220,10 @@ class GoldenModel:
 
 
 def run(header: SessionHeader, stream: CountStream, imu: ImuStream | None = None,
-        imu_timeout_cycles: int | None = None) -> np.ndarray:
-    """Records of one session: ``GoldenModel(header, imu_timeout_cycles).run(stream, imu)``."""
-    return GoldenModel(header, imu_timeout_cycles).run(stream, imu)
+        imu_timeout_cycles: int | None = None,
+        qep_error_cycles: np.ndarray | None = None) -> np.ndarray:
+    """Records of one session (see :class:`GoldenModel`)."""
+    return GoldenModel(header, imu_timeout_cycles).run(stream, imu, qep_error_cycles)
 
 
 def pages(header: SessionHeader, records: np.ndarray, last: bool = True) -> np.ndarray:

@@ -162,3 +162,11 @@ def test_records_round_trip_through_pages(tmp_path):
 def test_stream_with_wrong_odometer_count_is_refused():
     with pytest.raises(ValueError, match="the stream has 2 odometers, the session 3"):
         golden.run(header(3, 5), CountStream(np.zeros((4, 2)), 4))
+
+
+def test_qep_errors_flag_the_next_record_once():
+    h = header(1, 2)
+    stream = CountStream(np.full((10, 1), 1), 10)  # samples at cycles 20, 40, ...
+    rec = golden.run(h, stream, qep_error_cycles=np.array([5, 40, 41, 95]))
+    flagged = (rec["status"] & Status.QEP_ERROR) != 0
+    assert list(flagged) == [True, True, True, False, True]
