@@ -346,8 +346,7 @@ def analyze(
                           "unknown; pass header=")
     params = bend_params or BendParams()
     report("distance", 0.0)
-    records, dups = unique_records(np.sort(image.records, order="sample_index")
-                                   if len(image.records) else image.records)
+    records, dups = unique_records(image.records)
     dist = distances(hdr, records, truth)
     report("curvature", 0.15)
     imu_valid = (records["status"].astype(np.int64) & Status.IMU_STALE) == 0

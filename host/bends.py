@@ -148,9 +148,12 @@ def running_median(x: np.ndarray, window: int) -> np.ndarray:
     for a in range(0, len(x), _CHUNK):
         b = min(a + _CHUNK, len(x))
         view = np.lib.stride_tricks.sliding_window_view(padded[a : b + 2 * h], window)
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore", RuntimeWarning)
-            out[a:b] = np.nanmedian(view, axis=1)
+        has_nan = np.isnan(view).any(axis=1)
+        out[a:b] = np.median(view, axis=1)  # fast path; NaN where a window holds a NaN
+        if has_nan.any():
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore", RuntimeWarning)
+                out[a:b][has_nan] = np.nanmedian(view[has_nan], axis=1)
     return out
 
 

@@ -187,8 +187,9 @@ def unique_records(records: np.ndarray) -> tuple[np.ndarray, int]:
     one is kept); returns them and the number removed."""
     idx = records["sample_index"].astype(np.int64)
     if len(idx) and np.any(np.diff(idx) <= 0):
-        _, first = np.unique(idx, return_index=True)
-        return records[first], len(records) - len(first)
+        order = np.argsort(idx, kind="stable")
+        keep = np.concatenate([[True], np.diff(idx[order]) != 0])
+        return records[order[keep]], len(records) - int(keep.sum())
     return records, 0
 
 
