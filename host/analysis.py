@@ -35,7 +35,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .bends import Bend, BendMatch, BendParams, detect_bends, match_bends, running_median
+from .bends import Bend, BendMatch, BendParams, detect_bends, detector_median, match_bends
 from .curvature import curvature
 from .distance import Distances, distances, truth_step_at, unique_records
 from .format import DecodeReport, FormatError, Image, SessionHeader, Status
@@ -63,8 +63,9 @@ class CurvatureProfile:
     - ``phi_deg`` (M,): its direction in the tool frame, [0, 360) (NaN as ``k``).
     - ``k_smooth`` (M,): centred moving average of ``k`` over ``smooth_window`` samples
       (paper Fig. 25: 20 samples).
-    - ``k_median`` (M,): centred running median of ``k`` over ``median_window`` samples
-      (the bend detector's input).
+    - ``k_median`` (M,): centred running median over ``median_window`` samples of ``k``
+      without its physically impossible samples (the bend detector's input,
+      :func:`odoscope.host.bends.detector_median`).
     - ``direction_deg`` (M,): absolute direction, ``phi + IMU roll`` wrapped to
       [0, 360); NaN where the IMU data are stale or phi is undefined.
     - ``strain`` (M,): bending strain ``K OD / 2`` (dimensionless), NaN if the OD is
@@ -106,15 +107,17 @@ def moving_average(x: np.ndarray, window: int) -> np.ndarray:
 
 def curvature_profile(header: SessionHeader, dist: Distances, roll_deg: np.ndarray,
                       imu_valid: np.ndarray | None = None, *, smooth_window: int = 20,
-                      median_window: int = 15,
+                      bend_params: BendParams | None = None,
                       outer_diameter_m: float | None = None) -> CurvatureProfile:
     """The curvature of every sample from the displacements in ``dist``.
 
     Only enabled odometers are used, with the header's angles and radius; with fewer
     than 3 the curvature is NaN throughout. ``roll_deg`` (M,) is the IMU roll of each
     record; ``imu_valid`` (M,) marks records whose IMU fields are valid (default: all).
+    ``bend_params`` sets the running median (:func:`odoscope.host.bends.detector_median`);
     ``outer_diameter_m`` overrides the header's pipe OD for the strain.
     """
+    bp = bend_params or BendParams()
     m = dist.n_samples
     used = dist.enabled.copy()
     k = np.full(m, np.nan)
@@ -136,9 +139,10 @@ def curvature_profile(header: SessionHeader, dist: Distances, roll_deg: np.ndarr
     direction[direction >= 360.0] = 0.0  # a tiny negative sum wraps to 360.0
     return CurvatureProfile(
         k=k, phi_deg=phi, k_smooth=moving_average(k, smooth_window),
-        k_median=running_median(k, median_window), direction_deg=direction,
+        k_median=detector_median(k, header.odometer_radius_m, bp),
+        direction_deg=direction,
         strain=k * od / 2.0 if od > 0 else np.full(m, np.nan),
-        smooth_window=smooth_window, median_window=median_window, outer_diameter_m=od,
+        smooth_window=smooth_window, median_window=bp.median_window, outer_diameter_m=od,
         used=used)
 
 
@@ -351,7 +355,7 @@ def analyze(
     report("curvature", 0.15)
     imu_valid = (records["status"].astype(np.int64) & Status.IMU_STALE) == 0
     prof = curvature_profile(hdr, dist, records["imu_roll"], imu_valid,
-                             smooth_window=smooth_window, median_window=params.median_window,
+                             smooth_window=smooth_window, bend_params=params,
                              outer_diameter_m=outer_diameter_m)
     report("bends", 0.35)
     lap, lap_source = _laps(dist, truth, lap_length_m)
@@ -360,7 +364,9 @@ def analyze(
         dist.cnts_m, prof.k, phi_deg=prof.phi_deg, direction_deg=prof.direction_deg,
         laps=lap, sample_index=dist.sample_index, true_m=dist.truth_m,
         odometer_angles_deg=[a for a, u in zip(hdr.angle_deg, used, strict=True) if u],
-        odometer_radius_m=hdr.odometer_radius_m, k_median=prof.k_median, params=params)
+        odometer_radius_m=hdr.odometer_radius_m,
+        yaw_deg=records["imu_yaw"], pitch_deg=records["imu_pitch"], imu_valid=imu_valid,
+        k_median=prof.k_median, params=params)
     match = (match_bends(bends, truth.features, tolerance_m=match_tolerance_m)
              if truth is not None else None)
     ideal = None
@@ -400,8 +406,8 @@ def analyze(
 
 BEND_COLUMNS = ("number", "lap", "start_m", "end_m", "length_m", "arc_length_m",
                 "mean_curvature", "angle_deg", "radius_m", "direction_deg",
-                "tool_direction_deg", "peak_curvature", "first", "last", "first_sample",
-                "last_sample", "true_start_m", "true_end_m")
+                "tool_direction_deg", "peak_curvature", "imu_turn_deg", "first", "last",
+                "first_sample", "last_sample", "true_start_m", "true_end_m")
 
 
 def write_bends_csv(result: AnalysisResult, path: str | Path) -> Path:

@@ -7,10 +7,18 @@ contrast, is a run of consecutive samples of moderate, steady curvature (2.62 1/
 ~0.3 m for the test circuit's 45 deg, R 0.381 m elbows). The detector therefore works
 on a running median of K, which ignores any burst shorter than half its window:
 
-1. ``k_med`` = running median of K over ``median_window`` samples (centred);
+1. samples whose K is physically impossible for a pipe bend, ``K r > max_kr`` (r the
+   odometer radius; a 1D bend has K r ~ 0.5, the 1.5D elbows 0.36, while a stopped
+   wheel gives K r = 1 and two stopped wheels K r = 2 with three odometers), are slip
+   for certain and set aside (NaN); ``k_med`` = running median of the remaining K
+   over ``median_window`` samples (centred), NaNs ignored;
 2. samples with ``k_med > threshold`` are bend candidates; runs of candidates closer
    than ``merge_gap_m`` are merged; runs shorter than ``min_length_m`` are dropped;
-3. each remaining run is one bend, described by :class:`Bend`.
+3. with IMU attitude, a run is kept only if the tool's heading (from yaw and pitch)
+   turned by at least ``min_turn_deg`` between just before and just after it: the
+   odometers alone cannot tell a bend from a sustained partial slip of one wheel over
+   several centimetres (flanges, valves, branches), the IMU can;
+4. each remaining run is one bend, described by :class:`Bend`.
 
 Mean curvature and angle come from ``k_med`` (not from the raw K, whose spikes would
 bias them). CntS overstates the centreline length inside a bend: the sample is
@@ -45,7 +53,9 @@ __all__ = [
     "BendParams",
     "circular_mean_deg",
     "detect_bends",
+    "detector_median",
     "match_bends",
+    "plausible",
     "running_median",
 ]
 
@@ -64,6 +74,13 @@ class BendParams:
     - ``merge_gap_m`` (0.10 m, CntS): runs separated by less are one bend.
     - ``spike_factor`` (2.0): samples with raw K outside ``[k_med / f, f k_med]`` are
       left out of the direction estimates.
+    - ``max_kr`` (0.6): samples with ``K r`` above it are slip, not curvature (None:
+      keep every sample; needs the odometer radius).
+    - ``min_turn_deg`` (10 deg): smallest heading change the IMU must confirm (0: no
+      IMU check). The heading before and after a run is the mean heading unit vector
+      of ``turn_samples`` samples, ``turn_margin`` samples outside it (default
+      ``median_window``: the running median can move an edge by half a window).
+      Runs without valid IMU data at both ends are kept unchecked.
     """
 
     median_window: int = 15
@@ -71,6 +88,10 @@ class BendParams:
     min_length_m: float = 0.10
     merge_gap_m: float = 0.10
     spike_factor: float = 2.0
+    min_turn_deg: float = 10.0
+    turn_margin: int | None = None
+    turn_samples: int = 5
+    max_kr: float | None = 0.6
 
     def __post_init__(self) -> None:
         if self.median_window < 1 or self.median_window % 2 == 0:
@@ -82,6 +103,19 @@ class BendParams:
             raise ValueError("min_length_m and merge_gap_m must not be negative")
         if not self.spike_factor >= 1:
             raise ValueError(f"spike_factor must be at least 1, not {self.spike_factor}")
+        if not 0 <= self.min_turn_deg < 180:
+            raise ValueError(f"min_turn_deg must be in [0, 180), not {self.min_turn_deg}")
+        if self.turn_margin is not None and self.turn_margin < 0:
+            raise ValueError(f"turn_margin must not be negative, not {self.turn_margin}")
+        if self.max_kr is not None and not self.max_kr > 0:
+            raise ValueError(f"max_kr must be positive or None, not {self.max_kr}")
+        if self.turn_samples < 1:
+            raise ValueError(f"turn_samples must be at least 1, not {self.turn_samples}")
+
+    @property
+    def margin(self) -> int:
+        """``turn_margin``, or ``median_window`` when it is None."""
+        return self.median_window if self.turn_margin is None else self.turn_margin
 
 
 @dataclass
@@ -96,8 +130,9 @@ class Bend:
     centre of curvature (tool-frame phi plus IMU roll, [0, 360), NaN without IMU data);
     ``tool_direction_deg`` the tool-frame phi. ``peak_curvature`` is the largest raw K.
     ``first``/``last`` are record indices (inclusive), ``first_sample``/``last_sample``
-    their ``sample_index``. ``true_start_m``/``true_end_m``: the truth's centreline
-    distance at the same points, when known.
+    their ``sample_index``. ``imu_turn_deg``: the tool's heading change across the
+    bend from the IMU (NaN without IMU data); ``true_start_m``/``true_end_m``: the
+    truth's centreline distance at the same points, when known.
     """
 
     number: int
@@ -116,6 +151,7 @@ class Bend:
     last: int
     first_sample: int
     last_sample: int
+    imu_turn_deg: float = float("nan")
     true_start_m: float | None = None
     true_end_m: float | None = None
 
@@ -157,6 +193,25 @@ def running_median(x: np.ndarray, window: int) -> np.ndarray:
     return out
 
 
+def plausible(k: np.ndarray, odometer_radius_m: float | None, max_kr: float | None
+              ) -> np.ndarray:
+    """``k`` with the samples whose ``K r`` exceeds ``max_kr`` set to NaN (unchanged
+    when either is None)."""
+    k = np.asarray(k, dtype=np.float64)
+    if max_kr is None or odometer_radius_m is None:
+        return k
+    with np.errstate(invalid="ignore"):
+        return np.where(k * odometer_radius_m > max_kr, np.nan, k)
+
+
+def detector_median(k: np.ndarray, odometer_radius_m: float | None,
+                    params: BendParams | None = None) -> np.ndarray:
+    """The detector's input: the running median of the plausible K (step 1 of the
+    module doc)."""
+    p = params or BendParams()
+    return running_median(plausible(k, odometer_radius_m, p.max_kr), p.median_window)
+
+
 def circular_mean_deg(angles_deg: np.ndarray, weights: np.ndarray | None = None) -> float:
     """Circular mean of angles in degrees, in [0, 360); NaN if there is no finite angle
     (or the resultant vanishes)."""
@@ -171,6 +226,30 @@ def circular_mean_deg(angles_deg: np.ndarray, weights: np.ndarray | None = None)
         return float("nan")
     mean = float(np.degrees(np.arctan2(s, c)) % 360.0)
     return 0.0 if mean >= 360.0 else mean
+
+
+def _headings(yaw_deg: np.ndarray, pitch_deg: np.ndarray) -> np.ndarray:
+    """Unit vectors (M, 3) of the tool axis from yaw and pitch (degrees)."""
+    y, p = np.radians(yaw_deg), np.radians(pitch_deg)
+    return np.stack([np.cos(p) * np.cos(y), np.cos(p) * np.sin(y), np.sin(p)], axis=1)
+
+
+def _turn_deg(u: np.ndarray, valid: np.ndarray, a: int, b: int, params: BendParams
+              ) -> float:
+    """Heading change (degrees) from before sample ``a`` to after sample ``b - 1``:
+    mean unit heading of ``turn_samples`` valid samples ending ``margin`` before ``a``
+    and starting ``margin`` after ``b - 1``; NaN if either side has no valid sample."""
+    m, n, g = len(u), params.turn_samples, params.margin
+    lo = slice(max(a - g - n, 0), max(a - g, 1))
+    hi = slice(min(b - 1 + g, m - 1), min(b - 1 + g + n, m))
+    ends = []
+    for sl in (lo, hi):
+        ok = valid[sl]
+        if not ok.any():
+            return float("nan")
+        v = u[sl][ok].sum(axis=0)
+        ends.append(v / np.linalg.norm(v))
+    return float(np.degrees(np.arccos(np.clip(np.dot(ends[0], ends[1]), -1.0, 1.0))))
 
 
 def _segments(above: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -190,6 +269,9 @@ def detect_bends(
     true_m: np.ndarray | None = None,
     odometer_angles_deg: Sequence[float] | None = None,
     odometer_radius_m: float | None = None,
+    yaw_deg: np.ndarray | None = None,
+    pitch_deg: np.ndarray | None = None,
+    imu_valid: np.ndarray | None = None,
     k_median: np.ndarray | None = None,
     params: BendParams | None = None,
 ) -> list[Bend]:
@@ -201,8 +283,12 @@ def detect_bends(
     ``laps`` (M,): lap of each sample;
     ``sample_index`` (M,); ``true_m`` (M,): true centreline distance of each sample;
     ``odometer_angles_deg``/``odometer_radius_m``: geometry of the odometers used for K
-    (enables the centreline correction); ``k_median``: a precomputed running median of
-    ``k`` with ``params.median_window``. Bends are numbered from 1 in sample order.
+    (the radius enables the ``max_kr`` rejection, both the centreline correction);
+    ``yaw_deg``/``pitch_deg`` (M,): IMU attitude,
+    with ``imu_valid`` (M,) bool marking the valid samples (default all), enables the
+    heading check (``params.min_turn_deg``); ``k_median``: the precomputed
+    :func:`detector_median` of ``k`` for the same radius and params. Bends are
+    numbered from 1 in sample order.
     """
     p = params or BendParams()
     s = np.asarray(s_m, dtype=np.float64)
@@ -212,7 +298,8 @@ def detect_bends(
         raise ValueError("s_m and k must have the same length")
     step = np.diff(s, prepend=0.0)
     ds = np.abs(step)
-    kmed = running_median(k, p.median_window) if k_median is None else np.asarray(k_median)
+    kmed = (detector_median(k, odometer_radius_m, p) if k_median is None
+            else np.asarray(k_median, dtype=np.float64))
     above = np.nan_to_num(kmed, nan=0.0) > p.threshold
     first, end = _segments(above)
     if len(first) == 0:
@@ -223,6 +310,12 @@ def detect_bends(
         end = end[np.concatenate([separate, [True]])]
     before = s[first] - step[first]
     sidx = np.arange(m) if sample_index is None else np.asarray(sample_index)
+    imu = yaw_deg is not None and pitch_deg is not None
+    if imu:
+        u = _headings(np.asarray(yaw_deg, np.float64), np.asarray(pitch_deg, np.float64))
+        valid = np.all(np.isfinite(u), axis=1)
+        if imu_valid is not None:
+            valid &= np.asarray(imu_valid, bool)
     geometry = (odometer_angles_deg is not None and odometer_radius_m is not None
                 and len(odometer_angles_deg) > 0)
     theta = np.radians(np.asarray(odometer_angles_deg, dtype=np.float64)) if geometry else None
@@ -230,6 +323,9 @@ def detect_bends(
     for a, b, s0 in zip(first, end, before, strict=True):
         lo, hi = min(s0, s[b - 1]), max(s0, s[b - 1])
         if hi - lo < p.min_length_m:
+            continue
+        turn = _turn_deg(u, valid, a, b, p) if imu else float("nan")
+        if p.min_turn_deg > 0 and turn < p.min_turn_deg:  # NaN (no IMU) passes
             continue
         kk, km, dd = k[a:b], kmed[a:b], ds[a:b]
         km = np.nan_to_num(km, nan=0.0)
@@ -263,7 +359,7 @@ def detect_bends(
             direction_deg=abs_dir, tool_direction_deg=tool_dir,
             peak_curvature=float(np.nanmax(kk)) if np.isfinite(kk).any() else float("nan"),
             first=int(a), last=int(b - 1),
-            first_sample=int(sidx[a]), last_sample=int(sidx[b - 1]),
+            first_sample=int(sidx[a]), last_sample=int(sidx[b - 1]), imu_turn_deg=turn,
             true_start_m=true_start, true_end_m=true_end))
     return bends
 

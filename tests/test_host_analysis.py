@@ -234,12 +234,11 @@ def test_empty_image_gives_an_empty_analysis(tmp_path, elbows):
     assert json.loads((tmp_path / "report.json").read_text())["distance"]["samples"] == 0
 
 
-@pytest.mark.slow
 def test_paper_circuit_finds_every_elbow_and_nothing_on_the_straights():
     pig = pytest.importorskip("odoscope.sim.pig")
     pipeline = pytest.importorskip("odoscope.sim.pipeline")
     golden = pytest.importorskip("odoscope.sim.golden")
-    laps = 3
+    laps = 10
     run = pig.simulate_run(pipeline.load_pipeline("paper-test-circuit"), laps=laps,
                            n_odometers=3, sampling_mm=10.0, slip="paper", seed=1)
     records = golden.run(run.header, run.counts, run.imu)
@@ -251,4 +250,6 @@ def test_paper_circuit_finds_every_elbow_and_nothing_on_the_straights():
         assert per_lap[lap]["hits"] == 8, per_lap
         assert per_lap[lap]["false_positives"] == 0, per_lap
     assert np.max(np.abs(r.match.centre_errors_m)) < 0.1
-    assert R_ODO > 0
+    turns = np.array([r.bends[i].imu_turn_deg for i, _ in r.match.pairs])
+    assert np.all(np.abs(turns - 45.0) < 5.0)
+    assert np.nanmax(r.curvature.k) == pytest.approx(2 / R_ODO, rel=1e-3)  # slip peaks

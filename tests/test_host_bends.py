@@ -20,21 +20,23 @@ from odoscope.host.distance import distances
 from odoscope.host.truth import Feature
 
 
-def bends_of(h, rec, truth=None, params=None):
+def bends_of(h, rec, truth=None, params=None, imu=True):
     d = distances(h, rec, truth)
-    p = curvature_profile(h, d, rec["imu_roll"])
+    p = curvature_profile(h, d, rec["imu_roll"], bend_params=params)
+    attitude = {"yaw_deg": rec["imu_yaw"], "pitch_deg": rec["imu_pitch"]} if imu else {}
     return detect_bends(d.cnts_m, p.k, phi_deg=p.phi_deg, direction_deg=p.direction_deg,
                         sample_index=d.sample_index, true_m=d.truth_m,
                         odometer_angles_deg=h.angle_deg, odometer_radius_m=h.odometer_radius_m,
-                        params=params), p
+                        params=params, **attitude), p
 
 
-def with_slip(rec, odometer, first, n):
-    """Odometer ``odometer`` rolls nothing during records first..first+n-1."""
+def with_slip(rec, odometer, first, n, rolled=0.0):
+    """Odometer ``odometer`` rolls only ``rolled`` of its path during records
+    first..first+n-1."""
     out = rec.copy()
     longs = out["long"].astype(np.int64)
     step = np.diff(longs[:, odometer], prepend=0)
-    step[first : first + n] = 0
+    step[first : first + n] = np.round(step[first : first + n] * rolled)
     out["long"][:, odometer] = np.cumsum(step)
     return out
 
@@ -60,6 +62,7 @@ def test_slip_free_elbow_is_found_with_its_geometry(direction, roll):
     assert abs(err) < 2.0
     assert 0.0 <= b.direction_deg < 360.0
     assert b.peak_curvature == pytest.approx(K_ELBOW, rel=0.02)
+    assert b.imu_turn_deg == pytest.approx(45.0, abs=0.5)
 
 
 def test_bends_of_four_odometers_and_a_larger_radius():
@@ -83,6 +86,42 @@ def test_slip_spikes_on_a_straight_give_no_bend():
     assert p.k[51] == pytest.approx(1 / R_ODO, rel=1e-3)  # one wheel stopped: 1/r
     assert p.k[151] == pytest.approx(2 / R_ODO, rel=1e-3)  # two stopped: 2/r = 14.65
     assert bends == []
+
+
+def test_impossible_curvature_is_left_out_of_the_median():
+    h, rec, _ = synthetic_run([(2.0, 0.0)])
+    spiky = rec
+    for first in range(20, 180, 16):  # 8 of every 16 samples: too many for the median alone
+        spiky = with_slip(spiky, 1, first, 8)
+    kept, p = bends_of(h, spiky, params=BendParams(max_kr=None), imu=False)
+    assert kept
+    bends, p = bends_of(h, spiky, imu=False)
+    assert bends == []
+    assert np.nanmax(p.k_median) < 0.1
+
+
+def test_sustained_partial_slip_is_rejected_by_the_imu():
+    h, rec, _ = synthetic_run([(2.0, 0.0)])
+    skid = with_slip(rec, 0, 80, 25, rolled=0.55)  # K ~ 3 1/m over 0.25 m: looks like a bend
+    fooled, _ = bends_of(h, skid, imu=False)
+    assert len(fooled) == 1
+    assert np.isnan(fooled[0].imu_turn_deg)
+    bends, _ = bends_of(h, skid)
+    assert bends == []
+    unchecked, _ = bends_of(h, skid, params=BendParams(min_turn_deg=0))
+    assert len(unchecked) == 1
+    assert unchecked[0].imu_turn_deg < 1.0
+
+
+def test_stale_imu_leaves_a_bend_unchecked():
+    h, rec, _ = synthetic_run([(2.0, 0.0)])
+    skid = with_slip(rec, 0, 80, 25, rolled=0.55)
+    d = distances(h, skid)
+    p = curvature_profile(h, d, skid["imu_roll"])
+    bends = detect_bends(d.cnts_m, p.k, yaw_deg=skid["imu_yaw"], pitch_deg=skid["imu_pitch"],
+                         imu_valid=np.zeros(len(skid), bool),
+                         odometer_radius_m=h.odometer_radius_m)
+    assert len(bends) == 1
 
 
 def test_worst_case_spike_reaches_the_papers_peak():
@@ -139,6 +178,12 @@ def test_bend_params_reject_bad_values():
         BendParams(median_window=0)
     with pytest.raises(ValueError, match="threshold must be positive, not 0"):
         BendParams(threshold=0)
+    with pytest.raises(ValueError, match="max_kr must be positive or None, not 0"):
+        BendParams(max_kr=0)
+    with pytest.raises(ValueError, match=r"min_turn_deg must be in \[0, 180\), not -1"):
+        BendParams(min_turn_deg=-1)
+    assert BendParams().margin == 15
+    assert BendParams(turn_margin=3).margin == 3
 
 
 def test_circular_mean_wraps_through_zero():

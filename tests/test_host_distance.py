@@ -27,7 +27,9 @@ def synthetic_run(segments, *, n=3, sd=800, cpm=80000.0, r=R_ODO, angles_deg=Non
     Each odometer's wheel distance follows d_i = ds (1 - K r cos(theta_i - phi)) on a
     fine centreline grid (phi = direction - roll, the tool-frame direction); a sample is
     taken where the first enabled odometer has advanced ``sd`` counts since the last
-    one (the overshoot of the others is discarded). Returns (header, records, truth).
+    one (the overshoot of the others is discarded). The IMU yaw is the heading of a
+    path whose bends all lie in one plane: the integral of K ds. Returns (header,
+    records, truth).
     """
     angles = np.arange(n) * 360.0 / n if angles_deg is None else np.asarray(angles_deg, float)
     lengths = np.array([seg[0] for seg in segments])
@@ -58,6 +60,8 @@ def synthetic_run(segments, *, n=3, sd=800, cpm=80000.0, r=R_ODO, angles_deg=Non
     rec["long"] = counts[rows]
     rec["timestamp"] = np.round(s[rows] / speed * clock).astype(np.uint64)
     rec["imu_roll"] = roll_deg
+    heading = np.degrees(np.concatenate([[0.0], np.cumsum(kg * grid_m)]))
+    rec["imu_yaw"] = (heading[rows] + 180.0) % 360.0 - 180.0
     kstep = np.concatenate([kg, kg[-1:]])
     feats = [Feature("elbow", float(a), float(b), 0, float(np.degrees(k * (b - a))), 1 / k,
                      direction_deg)
@@ -66,7 +70,7 @@ def synthetic_run(segments, *, n=3, sd=800, cpm=80000.0, r=R_ODO, angles_deg=Non
         time_s=s / speed, distance_m=s, curvature=kstep,
         bend_direction_deg=np.where(kstep > 0, (direction_deg - roll_deg) % 360, np.nan),
         roll_deg=np.full_like(s, roll_deg), pitch_deg=np.zeros_like(s),
-        yaw_deg=np.zeros_like(s), wheel_distance_m=w, counted_distance_m=w,
+        yaw_deg=(heading + 180.0) % 360.0 - 180.0, wheel_distance_m=w, counted_distance_m=w,
         lap=np.zeros(len(s), np.int64), features=feats)
     return h, rec, truth
 
