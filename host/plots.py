@@ -161,7 +161,8 @@ def plot_curvature_laps(result: AnalysisResult, path: str | Path, *,
 
 
 def plot_attitude(result: AnalysisResult, path: str | Path) -> Path:
-    """Fig. 21: IMU yaw, pitch and roll against CntS (stale IMU samples left out)."""
+    """Fig. 21: IMU yaw, pitch and roll against CntS (stale IMU samples left out; yaw
+    and roll unwrapped, so laps and roll turns accumulate)."""
     d, rec = result.distance, result.records
     from .format import Status
 
@@ -169,9 +170,12 @@ def plot_attitude(result: AnalysisResult, path: str | Path) -> Path:
     fig = _figure(9, 6)
     axes = fig.subplots(3, 1, sharex=True)
     for ax, name in zip(axes, ("yaw", "pitch", "roll"), strict=True):
-        y = np.where(valid, rec[f"imu_{name}"].astype(np.float64), np.nan)
+        y = np.full(d.n_samples, np.nan)
+        if valid.any():
+            raw = rec[f"imu_{name}"][valid].astype(np.float64)
+            y[valid] = raw if name == "pitch" else np.unwrap(raw, period=360.0)
         ax.plot(*envelope(d.cnts_m, y), lw=0.8)
-        ax.set_ylabel(f"{name} (deg)")
+        ax.set_ylabel(f"{name} (deg)" if name == "pitch" else f"{name}, unwrapped (deg)")
         ax.grid(alpha=0.3)
         _lap_lines(ax, result)
     axes[0].set_title("IMU attitude")
@@ -193,11 +197,14 @@ def plot_bends(result: AnalysisResult, path: str | Path) -> Path:
         ax.axhline(thr, color="k", lw=0.6, ls="--", label=f"threshold {thr:g} 1/m")
     if d.n_samples:
         _shade_bends(ax, result.bends, float(d.cnts_m.min()), float(d.cnts_m.max()),
-                     label=len(result.bends) <= 120)
+                     label=len(result.bends) <= 40)
+    if result.bends:
+        ax.plot([b.centre_m for b in result.bends], [b.mean_curvature for b in result.bends],
+                "v", color="tab:green", ms=5, label="bend: mean K")
     _lap_lines(ax, result)
     ax.set_xlabel("CntS (m)")
     ax.set_ylabel("K (1/m)")
-    ax.set_title(f"Detected bends: {len(result.bends)}")
+    ax.set_title(f"Detected bends: {len(result.bends)}", pad=12)
     ax.grid(alpha=0.3)
     if ax.get_legend_handles_labels()[0]:
         ax.legend(loc="upper right", fontsize=8)
