@@ -197,9 +197,13 @@ def demo_table(result, truth: Truth | None) -> str:
         lines.append(f"{'truth':<16}{true_m:10.2f}")
     lines += ["", "Bends found per lap (expected: every elbow of the circuit)", ""]
     lines.append(f"{'lap':>4}{'found':>8}{'expected':>10}{'false':>8}{'max K 1/m':>11}")
+    def cell(value, width: int, fmt: str = "") -> str:
+        return f"{'-':>{width}}" if value is None else f"{value:>{width}{fmt}}"
+
     for row in result.laps:
-        lines.append(f"{row['lap']:>4}{row['bends_found']:>8}{row['bends_expected']:>10}"
-                     f"{row['false_bends']:>8}{row['max_curvature']:>11.2f}")
+        lines.append(cell(row["lap"], 4) + cell(row["bends_found"], 8)
+                     + cell(row["bends_expected"], 10) + cell(row["false_bends"], 8)
+                     + cell(row["max_curvature"], 11, ".2f"))
     return "\n".join(lines)
 
 
