@@ -1,0 +1,68 @@
+"""Verilog export of the gateware: ``make verilog`` writes build/verilog/.
+
+For each top: ``<name>.v`` (Amaranth's built-in Yosys, no system Yosys needed) and
+``<name>.ports.json`` (every port: name, direction, width), so a board integrator or a
+testbench can see the interface without reading the Verilog.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+from amaranth.back import verilog
+from amaranth.lib import wiring
+
+from .core import SamplingCore
+
+__all__ = ["core_verilog", "ports_of", "write_top"]
+
+
+def core_verilog(n_odometers: int = 3, **kwargs) -> tuple[str, SamplingCore]:
+    """Verilog text of a :class:`SamplingCore`, top module ``odoscope_core``."""
+    core = SamplingCore(n_odometers, **kwargs)
+    return verilog.convert(core, name="odoscope_core", emit_src=False), core
+
+
+def ports_of(component: wiring.Component) -> list[dict]:
+    """The ports of ``component`` as they appear in its Verilog (``a__b`` for nested
+    members), with direction and width; plus ``clk`` and ``rst``."""
+    ports = [{"name": "clk", "direction": "input", "width": 1},
+             {"name": "rst", "direction": "input", "width": 1}]
+    for path, member, _value in component.signature.flatten(component):
+        name = "__".join(str(p) for p in path)
+        if isinstance(path[-1], int):  # array element: flattened into its parent
+            continue
+        flow = member.flow
+        width = member.shape.width if hasattr(member.shape, "width") else len(_value)
+        ports.append({"name": name, "direction": "input" if flow == wiring.In else "output",
+                      "width": width})
+    return ports
+
+
+def write_top(out_dir: Path, n_odometers: int) -> Path:
+    """Write ``odoscope_core[_N].v`` and its ports JSON; returns the Verilog path."""
+    out_dir.mkdir(parents=True, exist_ok=True)
+    text, core = core_verilog(n_odometers)
+    stem = "odoscope_core" if n_odometers == 3 else f"odoscope_core_{n_odometers}"
+    path = out_dir / f"{stem}.v"
+    path.write_text(text)
+    (out_dir / f"{stem}.ports.json").write_text(json.dumps(
+        {"top": "odoscope_core", "n_odometers": n_odometers, "ports": ports_of(core)},
+        indent=2) + "\n")
+    return path
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--out", type=Path, default=Path("build/verilog"))
+    p.add_argument("--odometers", type=int, nargs="+", default=[3, 8])
+    args = p.parse_args(argv)
+    for n in args.odometers:
+        print(f"wrote {write_top(args.out, n)}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
