@@ -539,33 +539,57 @@ class _PageFile:
                          shape=(count, PAGE_SIZE))
 
 
+def _page_crcs(pages: np.ndarray, which: np.ndarray) -> np.ndarray:
+    """CRC-32 of the main area (less the CRC field) of the pages ``which``."""
+    flat = memoryview(np.ascontiguousarray(pages).reshape(-1))
+    span = PAGE_DATA_SIZE - CRC_SIZE
+    crc = zlib.crc32
+    return np.fromiter((crc(flat[j * PAGE_SIZE : j * PAGE_SIZE + span]) for j in which.tolist()),
+                       np.uint32, len(which))
+
+
+def _data_page_cause(h: np.void, expect_rs: int | None, session_id: int | None) -> str:
+    rs = int(h["record_size"])
+    if int(h["format_version"]) != FORMAT_VERSION:
+        return (f"data page of unsupported format version {int(h['format_version'])} "
+                f"(this reader knows {FORMAT_VERSION})")
+    if expect_rs is not None and rs != expect_rs:
+        return f"record size {rs} differs from the session's {expect_rs}"
+    if _n_odometers_from_record_size(rs) is None:
+        return f"invalid record size {rs}"
+    if int(h["record_count"]) > records_per_page(rs):
+        return f"record count {int(h['record_count'])} exceeds {records_per_page(rs)}"
+    return f"belongs to session 0x{int(h['session_id']):08X}, not 0x{session_id:08X}"
+
+
 def _classify(pages: np.ndarray, first: int, report: DecodeReport, check_crc: bool,
               expect_rs: int | None, session_id: int | None):
-    """Classify a chunk of pages. Returns (header raws, data page mask, data headers)."""
+    """Classify a chunk of pages. Returns (header raws, data page mask, data headers).
+    Vectorised over the chunk; only failing pages are looked at one by one."""
+    pages = np.asarray(pages)
     main = pages[:, :PAGE_DATA_SIZE]
     magic = np.ascontiguousarray(main[:, :4]).view("<u4")[:, 0]
     is_hdr = magic == SESSION_MAGIC
     is_data = magic == DATA_MAGIC
     other = ~(is_hdr | is_data)
     if other.any():
-        erased = other.copy()
         idx = np.flatnonzero(other)
-        for j in idx:
-            if not np.all(main[j] == ERASED):
-                erased[j] = False
-                report.bad_pages.append(
-                    PageProblem(first + int(j), f"unknown magic 0x{int(magic[j]):08X}"))
+        erased = np.all(main[idx] == ERASED, axis=1)
+        for j in idx[~erased]:
+            report.bad_pages.append(
+                PageProblem(first + int(j), f"unknown magic 0x{int(magic[j]):08X}"))
         report.erased_pages += int(erased.sum())
     ok = is_hdr | is_data
     if check_crc:
         stored = np.ascontiguousarray(main[:, PAGE_DATA_SIZE - CRC_SIZE:]).view("<u4")[:, 0]
-        for j in np.flatnonzero(ok):
-            computed = _crc32(main[j])
-            if computed != stored[j]:
-                ok[j] = False
-                report.bad_pages.append(PageProblem(
-                    first + int(j), f"CRC mismatch (stored 0x{int(stored[j]):08X}, "
-                    f"computed 0x{computed:08X})"))
+        which = np.flatnonzero(ok)
+        computed = _page_crcs(pages, which)
+        for k in np.flatnonzero(computed != stored[which]):
+            j = int(which[k])
+            ok[j] = False
+            report.bad_pages.append(PageProblem(
+                first + j, f"CRC mismatch (stored 0x{int(stored[j]):08X}, "
+                f"computed 0x{int(computed[k]):08X})"))
     headers = []
     for j in np.flatnonzero(ok & is_hdr):
         raw = np.frombuffer(main[j, : SESSION_HEADER.size].tobytes(), SESSION_HEADER.dtype)[0]
@@ -577,25 +601,20 @@ def _classify(pages: np.ndarray, first: int, report: DecodeReport, check_crc: bo
         headers.append((first + int(j), raw))
     data = ok & is_data
     dh = np.ascontiguousarray(main[:, : DATA_PAGE_HEADER.size]).view(DATA_PAGE_HEADER.dtype)[:, 0]
-    for j in np.flatnonzero(data):
-        cause = None
-        h = dh[j]
-        rs = int(h["record_size"])
-        if int(h["format_version"]) != FORMAT_VERSION:
-            cause = (f"data page of unsupported format version {int(h['format_version'])} "
-                     f"(this reader knows {FORMAT_VERSION})")
-        elif expect_rs is not None and rs != expect_rs:
-            cause = f"record size {rs} differs from the session's {expect_rs}"
-        elif _n_odometers_from_record_size(rs) is None:
-            cause = f"invalid record size {rs}"
-        elif int(h["record_count"]) > records_per_page(rs):
-            cause = f"record count {int(h['record_count'])} exceeds {records_per_page(rs)}"
-        elif session_id is not None and int(h["session_id"]) != session_id:
-            cause = (f"belongs to session 0x{int(h['session_id']):08X}, not "
-                     f"0x{session_id:08X}")
-        if cause:
-            data[j] = False
-            report.bad_pages.append(PageProblem(first + int(j), cause))
+    rs = dh["record_size"].astype(np.int64)
+    valid_rs = (rs > _fixed_record_size()) & ((rs - _fixed_record_size()) % 4 == 0) & (
+        (rs - _fixed_record_size()) // 4 <= MAX_ODOMETERS)
+    rpp = np.where(valid_rs, (PAGE_DATA_SIZE - DATA_PAGE_HEADER.size - CRC_SIZE)
+                   // np.maximum(rs, 1), 0)
+    good = (dh["format_version"] == FORMAT_VERSION) & valid_rs & (dh["record_count"] <= rpp)
+    if expect_rs is not None:
+        good &= rs == expect_rs
+    if session_id is not None:
+        good &= dh["session_id"] == session_id
+    for j in np.flatnonzero(data & ~good):
+        data[j] = False
+        report.bad_pages.append(PageProblem(first + int(j),
+                                            _data_page_cause(dh[j], expect_rs, session_id)))
     report.header_pages += len(headers)
     return headers, data, dh
 
