@@ -326,7 +326,6 @@ def rolled_fraction(model: SlipModel, pipeline: Pipeline, s_end: np.ndarray,
     total = float(s_end[-1])
     zones = _zones(pipeline, laps)
     ev = _Builder()
-    r_gen = rng
 
     # ---- elbow zones on a 1 mm grid and the renewal processes
     dx = 1e-3
@@ -342,7 +341,7 @@ def rolled_fraction(model: SlipModel, pipeline: Pipeline, s_end: np.ndarray,
             return np.zeros(0), np.zeros(0, bool)
         density = np.where(in_elbow, elbow_rate, rate)
         cum = np.concatenate([[0.0], np.cumsum(density[:-1] * dx)])
-        pos = _renewal(r_gen, grid, cum, model.regularity)
+        pos = _renewal(rng, grid, cum, model.regularity)
         pos = pos[pos < total]
         return pos, in_elbow[np.minimum(np.round(pos / dx).astype(np.int64),
                                         len(grid) - 1)]
@@ -360,44 +359,44 @@ def rolled_fraction(model: SlipModel, pipeline: Pipeline, s_end: np.ndarray,
                         CAUSES.index(cause), 0 if fixed else 1))
 
     def uniform_len(span: tuple[float, float], k: int) -> np.ndarray:
-        return r_gen.uniform(span[0], span[1], k)
+        return rng.uniform(span[0], span[1], k)
 
     pos, elbow = process(model.bounce_rate_per_m, model.elbow_bounce_rate_per_m)
     length = np.where(elbow, uniform_len(model.elbow_bounce_length_m, len(pos)),
                       uniform_len(model.bounce_length_m, len(pos)))
-    alpha = r_gen.uniform(0, 2 * np.pi, len(pos))
+    alpha = rng.uniform(0, 2 * np.pi, len(pos))
     add_bounces(pos[~elbow], length[~elbow], alpha[~elbow], "bounce", fixed=False)
     add_bounces(pos[elbow], length[elbow], alpha[elbow], "elbow", fixed=False)
     for i in range(n):
         pos, elbow = process(model.skid_rate_per_m, model.elbow_skid_rate_per_m)
         lo, hi = model.skid_depth
         ev.add(pos, uniform_len(model.skid_length_m, len(pos)), i,
-               r_gen.uniform(lo, hi, len(pos)), "skid")
+               rng.uniform(lo, hi, len(pos)), "skid")
 
     # ---- deterministic places
     if model.elbow_bounce and zones["elbow"]:
         a = np.array([zz[0] for zz in zones["elbow"]])
         b = np.array([zz[1] for zz in zones["elbow"]])
         lo, hi = model.elbow_bounce_m
-        length = r_gen.uniform(lo, hi, len(a))
+        length = rng.uniform(lo, hi, len(a))
         span = np.maximum(b - a - length, 0.0)
-        start = a + span * r_gen.uniform(0.1, 0.9, len(a))
-        alpha = theta[r_gen.integers(0, n, len(a))]
+        start = a + span * rng.uniform(0.1, 0.9, len(a))
+        alpha = theta[rng.integers(0, n, len(a))]
         add_bounces(start, length, alpha, "elbow")
     for kind, p in (("flange", model.flange_bounce), ("weld", model.weld_bounce)):
         if p > 0 and zones[kind]:
             s0 = np.array([zz[0] for zz in zones[kind]])
-            hit = r_gen.uniform(0, 1, len(s0)) < p
+            hit = rng.uniform(0, 1, len(s0)) < p
             lo, hi = model.joint_bounce_m
-            length = r_gen.uniform(lo, hi, len(s0))
-            alpha = r_gen.uniform(0, 2 * np.pi, len(s0))
+            length = rng.uniform(lo, hi, len(s0))
+            alpha = rng.uniform(0, 2 * np.pi, len(s0))
             add_bounces(s0[hit], length[hit], alpha[hit], kind)
     if model.branch_bounce > 0 and zones["branch"]:
         s1 = np.array([zz[1] for zz in zones["branch"]])
-        hit = r_gen.uniform(0, 1, len(s1)) < model.branch_bounce
+        hit = rng.uniform(0, 1, len(s1)) < model.branch_bounce
         lo, hi = model.branch_bounce_m
-        length = r_gen.uniform(lo, hi, len(s1))
-        alpha = r_gen.uniform(0, 2 * np.pi, len(s1))
+        length = rng.uniform(lo, hi, len(s1))
+        alpha = rng.uniform(0, 2 * np.pi, len(s1))
         add_bounces(s1[hit] - length[hit] / 2, length[hit], alpha[hit], "branch")
     if model.valve_gap_m > 0 and zones["valve"]:
         centre = np.array([(zz[0] + zz[1]) / 2 for zz in zones["valve"]])
@@ -413,13 +412,13 @@ def rolled_fraction(model: SlipModel, pipeline: Pipeline, s_end: np.ndarray,
             diff = np.angle(np.exp(1j * (wheel - math.radians(feat.azimuth_deg))))
             for i in np.nonzero(np.abs(diff) < half)[0]:
                 lo, hi = model.branch_edge_m
-                length = r_gen.uniform(lo, hi)
-                ev.add(b - length / 2, length, int(i), r_gen.uniform(*model.branch_depth),
+                length = rng.uniform(lo, hi)
+                ev.add(b - length / 2, length, int(i), rng.uniform(*model.branch_depth),
                        "branch")
 
     if bounces:
-        # the tool bounces once at a time: a bounce that starts before the previous one
-        # has ended (plus bounce_gap_m) is dropped; fixed-place ones take precedence
+        # the tool bounces once at a time and settles in between: bounces closer than
+        # their gap are dropped, fixed-place ones first (see the module docstring)
         start = np.concatenate([b[0] for b in bounces])
         length = np.concatenate([b[1] for b in bounces])
         alpha = np.concatenate([b[2] for b in bounces])
@@ -463,7 +462,7 @@ def rolled_fraction(model: SlipModel, pipeline: Pipeline, s_end: np.ndarray,
     if model.creep > 0:
         creep = np.empty((t_steps, n))
         for i in range(n):
-            w = _smooth_noise(r_gen, mid, model.creep_wavelength_m)
+            w = _smooth_noise(rng, mid, model.creep_wavelength_m)
             creep[:, i] = model.creep * (1 + model.creep_spread * w)
         frac *= 1.0 - creep
     frac[off] = 0.0
