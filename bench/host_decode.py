@@ -7,7 +7,8 @@ Run by ``make bench``. Prints a markdown table for docs/BENCHMARKS.md.
   file with numpy and summing it, measured side by side in one run (best of 3 each,
   file in the page cache for both);
 - peak memory (ru_maxrss) of a process that decodes the whole image chunk by chunk;
-- curvature throughput, samples per second, for 3 and 8 odometers.
+- curvature throughput, samples per second, for 3 and 8 odometers;
+- the golden model on 10 laps of the paper's test circuit (simulated counts in).
 """
 
 from __future__ import annotations
@@ -95,8 +96,9 @@ def main() -> None:
     BUILD.mkdir(parents=True, exist_ok=True)
     path = BUILD / f"synthetic-{args.km:g}km-8odo.img"
     t = time.perf_counter()
+    cached = path.exists()
     n_records = make_image(path, args.km, 8)
-    gen_s = time.perf_counter() - t
+    gen = "cached" if cached else f"generated in {time.perf_counter() - t:.1f} s"
     size_mb = path.stat().st_size / 1e6
     numpy_read_sum(path)  # warm the page cache
     t_np, t_dec = [], []
@@ -109,7 +111,7 @@ def main() -> None:
     peak_mb = int(out[1]) / 1024
     rows = [
         ("image", f"{args.km:g} km at 10 mm, 8 odometers: {n_records:,} records, "
-                  f"{size_mb:,.0f} MB (generated in {gen_s:.1f} s)"),
+                  f"{size_mb:,.0f} MB ({gen})"),
         ("numpy read + sum", f"{t_np_s:.2f} s"),
         ("decode + CRC check", f"{t_dec_s:.2f} s"),
         ("decode / numpy ratio", f"{t_dec_s / t_np_s:.2f} (goal <= 3)"),
@@ -121,6 +123,14 @@ def main() -> None:
         best = best_of(curvature, d, 0.1365)
         rows.append((f"curvature N={n}, 10 M samples", f"{10e6 / best / 1e6:.1f} M samples/s "
                      "(goal >= 20)"))
+    from odoscope.sim import golden
+    from odoscope.sim.pig import simulate_run
+    from odoscope.sim.pipeline import load_pipeline
+
+    run = simulate_run(load_pipeline("paper-test-circuit"), laps=10, seed=1)
+    best = best_of(golden.run, run.header, run.counts, run.imu)
+    rows.append(("golden model, 10 laps of the test circuit", f"{best:.2f} s for "
+                 f"{len(golden.run(run.header, run.counts, run.imu)):,} records (goal < 2 s)"))
     print("| measure | result |")
     print("| --- | --- |")
     for k, v in rows:
