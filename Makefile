@@ -21,10 +21,13 @@ simulators:
 	@command -v iverilog >/dev/null 2>&1 || { \
 	  if [ "$$(id -u)" = 0 ] && command -v apt-get >/dev/null 2>&1; then \
 	    (apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq iverilog) >/dev/null; \
-	  else echo "note: iverilog missing and no root for apt: Icarus tests will fail"; fi; }
+	  else echo "note: iverilog missing and no root for apt: the Icarus tests are skipped"; fi; }
 
+# A simulator that could not be installed (no root for apt) is named here, so its tests
+# are skipped with that reason; any other missing simulator fails its tests.
 test: $(STAMP) simulators
-	$(PY) -m pytest -n $(JOBS) -q
+	ODOSCOPE_UNINSTALLABLE="$$(command -v iverilog >/dev/null 2>&1 || echo icarus)" \
+	  $(PY) -m pytest -n $(JOBS) -q
 
 verilog: $(STAMP)
 	$(PY) -m odoscope.rtl.export --out build/verilog

@@ -26,6 +26,13 @@ ROOT = Path(__file__).resolve().parents[1]
 BUILD = Path(os.environ.get("ODOSCOPE_SIM_BUILD", ROOT / "build" / "sim"))
 WAVES_DIR = ROOT / "build" / "waves"
 WAIVERS = ROOT / "rtl" / "verilator_waivers.vlt"
+# The cocotb runner compiles with -g2012. Under SystemVerilog rules Icarus applies
+# declaration initialisers before time 0 without an event, so the time-0 trigger that
+# the Amaranth/Yosys Verilog backend puts in every ``always @*`` block never fires and
+# a combinational reg whose inputs stay constant from time 0 stays X (amaranth-lang/
+# amaranth#594). Verilog-2005 rules (the later -g wins) make the initialisers time-0
+# events, so every ``always @*`` block runs once at start, as in Verilator and amaranth.sim.
+ICARUS_ARGS = ("-g2005",)
 
 
 def setup_verilator() -> Path | None:
@@ -69,15 +76,14 @@ def build(sim: str, verilog_text: str, top: str, name: str):
     if sim == "verilator":
         setup_verilator()
     waves = waves_enabled()
-    key = hashlib.sha256(repr((sim, verilog_text, top, waves)).encode()).hexdigest()[:10]
+    args = ["-Wall", "-O1"] if sim == "verilator" else list(ICARUS_ARGS)
+    key = hashlib.sha256(repr((sim, verilog_text, top, waves, args)).encode()).hexdigest()[:10]
     build_dir = BUILD / f"{name}-{sim}-{key}"
     build_dir.mkdir(parents=True, exist_ok=True)
     runner = get_runner(sim)
-    args: list[str] = []
     sources = [build_dir / f"{top}.v"]
     if sim == "verilator":
         sources.insert(0, WAIVERS)
-        args = ["-Wall", "-O1"]
     with open(build_dir / ".lock", "w") as lock:
         fcntl.flock(lock, fcntl.LOCK_EX)
         if not sources[-1].exists() or sources[-1].read_text() != verilog_text:

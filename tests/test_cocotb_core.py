@@ -16,17 +16,12 @@ HERE = Path(__file__).resolve().parent
 SIMS = hdl.available_simulators()
 
 
-ICARUS_FIRST_SESSION = pytest.mark.xfail(
-    strict=True, reason="known open defect: on Icarus 11 the first session after time 0 "
-    "emits its first record twice (Verilator and amaranth.sim agree with the golden model); "
-    "tracked in the gateware-core issue")
-
-
 @pytest.mark.parametrize("n_odometers", [3, 4, 8])
-@pytest.mark.parametrize("sim", [pytest.param("icarus", marks=ICARUS_FIRST_SESSION),
-                                 "verilator"])
+@pytest.mark.parametrize("sim", hdl.SIMULATORS)
 def test_core_against_golden_model(sim, n_odometers):
     if sim not in SIMS:
+        if sim in os.environ.get("ODOSCOPE_UNINSTALLABLE", "").split():
+            pytest.skip(f"{sim} is not installed and make test could not install it (no root)")
         pytest.fail(f"{sim} is not installed here: make test installs it")
     from odoscope.rtl.export import core_verilog
 
