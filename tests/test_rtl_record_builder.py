@@ -1,0 +1,152 @@
+"""RecordBuilder in amaranth.sim: what each record latches, and back-pressure.
+
+Records are decoded with the host's own dtype (odoscope.host.format), so the byte order
+and the layout are checked against the one declaration the host reads.
+"""
+
+import numpy as np
+import pytest
+from amaranth.sim import Simulator
+
+from odoscope.host.format import Status, record_layout
+from odoscope.rtl.record_builder import RecordBuilder
+
+N = 3
+STALE = int(Status.IMU_STALE)
+
+
+def f32_bits(x: float) -> int:
+    return int(np.float32(x).view(np.uint32))
+
+
+def simulate(events, n_cycles, ready=lambda t: True, fifo_depth=16, imu_timeout=5):
+    """``events[t]``: dict of inputs for clock t (``sample``, ``reverse``, ``mask``,
+    ``long`` (list), ``qep``, ``imu`` (roll, pitch, yaw, counter), ``arm``); returns the
+    records received and the builder's counters at the end."""
+    dut = RecordBuilder(N, fifo_depth=fifo_depth)
+    out = bytearray()
+    final = {}
+
+    async def tb(ctx):
+        ctx.set(dut.imu_timeout, imu_timeout)
+        for t in range(n_cycles):
+            e = events.get(t, {})
+            ctx.set(dut.arm, e.get("arm", 0))
+            ctx.set(dut.sample, e.get("sample", 0))
+            ctx.set(dut.reverse, e.get("reverse", 0))
+            ctx.set(dut.mask, e.get("mask", 0))
+            for i, v in enumerate(e.get("long", [0] * N)):
+                ctx.set(dut.long_next[i], v)
+            ctx.set(dut.qep_error, e.get("qep", 0))
+            imu = e.get("imu")
+            ctx.set(dut.imu_valid, imu is not None)
+            if imu is not None:
+                ctx.set(dut.imu_roll, f32_bits(imu[0]))
+                ctx.set(dut.imu_pitch, f32_bits(imu[1]))
+                ctx.set(dut.imu_yaw, f32_bits(imu[2]))
+                ctx.set(dut.imu_counter, imu[3])
+            r = ready(t)
+            ctx.set(dut.records.ready, r)
+            if r and ctx.get(dut.records.valid):
+                out.append(ctx.get(dut.records.payload))
+            await ctx.tick()
+        for name in ("sample_count", "overflow_count", "records_written"):
+            final[name] = ctx.get(getattr(dut, name))
+
+    sim = Simulator(dut)
+    sim.add_clock(1e-6)
+    sim.add_testbench(tb)
+    sim.run()
+    assert len(out) % dut.record_bytes == 0
+    return np.frombuffer(bytes(out), record_layout(N).dtype), final
+
+
+def sample(mask=1, long=(0, 0, 0), reverse=0, **kw):
+    return {"sample": 1, "mask": mask, "long": list(long), "reverse": reverse, **kw}
+
+
+def test_fields_are_those_of_the_sample_clock():
+    events = {0: {"arm": 1}, 5: sample(0b001, (16, 12, 15)), 9: sample(0b010, (3, -16, 9), 1),
+              12: sample(0b110, (20, 30, 40))}
+    rec, final = simulate(events, 200)
+    assert rec["sample_index"].tolist() == [0, 1, 2]
+    assert rec["timestamp"].tolist() == [5, 9, 12]  # clocks since arm (arm = 0)
+    assert rec["position"].tolist() == [1, 0, 1]
+    assert rec["trigger_mask"].tolist() == [1, 2, 6]
+    assert rec["long"].tolist() == [[16, 12, 15], [3, -16, 9], [20, 30, 40]]
+    assert rec["status"].tolist() == [STALE, STALE | int(Status.REVERSE), STALE]
+    assert rec["reserved"].tolist() == [0, 0, 0]
+    assert final == {"sample_count": 3, "overflow_count": 0, "records_written": 3}
+
+
+def test_arm_restarts_index_timestamp_and_position_and_ignores_its_own_sample():
+    events = {0: {"arm": 1}, 3: sample(), 4: sample(), 10: {"arm": 1, **sample()},
+              14: sample()}
+    rec, final = simulate(events, 200)
+    assert rec["sample_index"].tolist() == [0, 1, 0]
+    assert rec["timestamp"].tolist() == [3, 4, 4]
+    assert rec["position"].tolist() == [1, 2, 1]
+    assert final["records_written"] == 1
+
+
+def test_qep_error_is_flagged_in_its_clock_or_the_next_sample():
+    events = {0: {"arm": 1}, 3: {"qep": 1}, 6: sample(), 8: sample(), 10: sample(qep=1),
+              12: sample()}
+    rec, _ = simulate(events, 250)
+    qep = (rec["status"] & int(Status.QEP_ERROR)) != 0
+    assert qep.tolist() == [True, False, True, False]
+
+
+def test_imu_words_fresh_and_stale():
+    timeout = 5
+    events = {0: {"arm": 1}, 2: sample(imu=(10.5, -2.0, 170.25, 7)), 4: sample(), 6: sample(),
+              7: sample(), 8: sample(), 10: sample(imu=(11.0, -1.0, 171.0, 8)), 12: sample()}
+    rec, _ = simulate(events, 400, imu_timeout=timeout)
+    stale = ((rec["status"] & STALE) != 0).tolist()
+    # the packet of clock 2 is visible from clock 3, age 1 there: ages 2, 4, 5, 6 at the
+    # samples of clocks 4, 6, 7, 8; the sample in the clock of a new packet sees the old one
+    assert stale == [True, False, False, False, True, True, False]
+    assert rec["imu_fresh"].tolist() == [0, 1, 0, 0, 0, 0, 1]
+    assert rec["imu_roll"].tolist() == [0.0, 10.5, 10.5, 10.5, 10.5, 10.5, 11.0]
+    assert rec["imu_yaw"][1] == np.float32(170.25) and rec["imu_pitch"][6] == -1.0
+    assert rec["imu_counter"].tolist() == [0, 7, 7, 7, 7, 7, 8]
+
+
+@pytest.mark.parametrize("depth", [2, 4])
+def test_back_pressure_counts_and_flags_every_dropped_sample(depth):
+    # 20 samples while ready is low, then ready, then 3 more samples once drained
+    stalled, late = 20, [1500, 1600, 1700]
+    events = {0: {"arm": 1}}
+    clocks = [3 + 4 * k for k in range(stalled)] + late
+    for k, t in enumerate(clocks):
+        events[t] = sample(long=(k, 2 * k, -k))
+    rec, final = simulate(events, 2000, ready=lambda t: t > 4 * stalled + 10,
+                          fifo_depth=depth)
+    idx = rec["sample_index"].astype(int)
+    n_samples = len(clocks)
+    assert depth <= len(rec) - len(late) < stalled
+    assert idx[-len(late):].tolist() == list(range(stalled, n_samples))
+    assert final["sample_count"] == n_samples
+    assert final["records_written"] == len(rec)
+    assert final["overflow_count"] == n_samples - len(rec)
+    assert np.all(rec["long"][:, 0] == idx)
+    assert np.all(rec["timestamp"] == np.array(clocks)[idx])
+    gap = np.diff(np.concatenate([[-1], idx])) > 1
+    assert gap.tolist() == [False] * (len(rec) - len(late)) + [True, False, False]
+    assert (((rec["status"] & int(Status.OVERFLOW)) != 0) == gap).all()
+
+
+def test_slow_reader_without_overflow_loses_nothing():
+    events = {0: {"arm": 1}}
+    for k in range(12):
+        events[2 + 150 * k] = sample(long=(k, k, k))
+    r = np.random.default_rng(5).random(4000) < 0.5
+    rec, final = simulate(events, 4000, ready=lambda t: bool(r[t]), fifo_depth=2)
+    assert rec["sample_index"].tolist() == list(range(12))
+    assert final["overflow_count"] == 0
+    assert not np.any(rec["status"] & int(Status.OVERFLOW))
+
+
+def test_parameters_are_checked(refused):
+    refused(lambda: RecordBuilder(3, long_width=33), "long_width <= 32")
+    refused(lambda: RecordBuilder(3, fifo_depth=1), "at least 2")
