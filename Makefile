@@ -40,8 +40,11 @@ lint: $(STAMP)
 docs: $(STAMP)
 	$(PY) -c 'from odoscope.host.format import format_markdown as f; print(f(), end="")' > docs/format.md
 
-bench: $(STAMP)
+bench: $(STAMP) simulators
 	$(PY) bench/host_decode.py
+	$(PY) bench/gateware_cost.py
+	$(PY) bench/count_rate.py
+	$(PY) bench/cocotb_throughput.py
 
 clean:
 	rm -rf build sim_build .pytest_cache

@@ -28,7 +28,8 @@ __all__ = ["SamplingCore"]
 
 class SamplingCore(wiring.Component):
     """Generic in ``n_odometers`` (1..16), ``long_width`` (<= 32), ``short_width`` (Sd up
-    to ``2**(short_width-1) - 1`` counts), ``filter_width``, ``fifo_depth`` (records).
+    to ``2**(short_width-1) - 1`` counts), ``filter_width``, ``buffer_bytes`` (record buffer, see
+    :class:`~odoscope.rtl.record_builder.RecordBuilder`).
 
     Ports: ``enc_a``, ``enc_b`` (N bits each, asynchronous encoder pins); ``arm``,
     ``stop`` (strobes); ``sd``, ``enable_mask``, ``filter_cycles``, ``imu_timeout``
@@ -38,14 +39,14 @@ class SamplingCore(wiring.Component):
     """
 
     def __init__(self, n_odometers: int = 3, *, long_width: int = 32, short_width: int = 20,
-                 filter_width: int = 8, fifo_depth: int = 16) -> None:
+                 filter_width: int = 8, buffer_bytes: int = 1024) -> None:
         if not 1 <= n_odometers <= 16:
             raise ValueError(f"n_odometers must be in 1..16, not {n_odometers}")
         self.n_odometers = n_odometers
         self.long_width = long_width
         self.short_width = short_width
         self.filter_width = filter_width
-        self.fifo_depth = fifo_depth
+        self.buffer_bytes = buffer_bytes
         n = n_odometers
         super().__init__({
             "enc_a": In(n),
@@ -80,7 +81,7 @@ class SamplingCore(wiring.Component):
             m.d.sync += self.armed.eq(0)
 
         m.submodules.trigger = trigger = DistanceTrigger(n, self.short_width)
-        m.submodules.records = builder = RecordBuilder(n, self.long_width, self.fifo_depth)
+        m.submodules.records = builder = RecordBuilder(n, self.long_width, self.buffer_bytes)
         errors = []
         for i in range(n):
             dec = QuadratureDecoder(self.filter_width)

@@ -5,8 +5,18 @@ timestamp (system clock cycles since arm: cycle 0 is the arm clock, the first cl
 that can count is 1), the net position, the long counters including this clock's
 counts (``long_next``), the trigger mask, the status flags and the latest IMU packet.
 The record is packed with :func:`odoscope.rtl.layout.record_struct`, derived from the
-host's declaration, into a FIFO of whole records; a serialiser sends each record as
-``record_size`` bytes, least significant first, on a valid/ready byte stream.
+host's declaration, and goes out as ``record_size`` bytes, least significant first, on
+a valid/ready byte stream.
+
+Buffering: a record is latched into a holding register; from there a mover copies it
+into a shift register and writes it into a 32-bit FIFO (``buffer_bytes``, block RAM),
+one word per clock, but only once the FIFO has room for the whole record, so the FIFO
+always holds whole records and the mover never stalls; a serialiser sends the FIFO's
+words as bytes. The buffer holds ``buffer_bytes // record_size`` records plus the held
+one, and accepts one record every ``record_size / 4`` clocks sustained (12 clocks for
+3 odometers), with one more absorbed in the holding register. A record-wide FIFO of
+the same depth would cost one block RAM per 16 bits of record width (24 on iCE40 for
+3 odometers).
 
 Status (``odoscope.host.format.Status``):
 
@@ -14,8 +24,9 @@ Status (``odoscope.host.format.Status``):
 - QEP_ERROR: a decoder flagged an illegal transition in this clock or since the
   previous sample;
 - IMU_STALE: no IMU packet yet, or the latest is more than ``imu_timeout`` clocks old;
-- OVERFLOW: the FIFO was full at an earlier sample since the last record written, so
-  that sample was dropped (its index is skipped; ``overflow_count`` counts drops).
+- OVERFLOW: at an earlier sample since the last record written the holding register
+  was still occupied (the reader fell behind and the buffer was full), so that sample
+  was dropped (its index is skipped; ``overflow_count`` counts drops).
 
 IMU: ``imu_valid`` marks the clock in which a new packet (``imu_roll``, ``imu_pitch``,
 ``imu_yaw`` raw float32 bits, ``imu_counter``) is complete; it is visible to samples
@@ -42,16 +53,18 @@ class RecordBuilder(wiring.Component):
     ``qep_error``, IMU inputs, ``imu_timeout``; ``records`` (byte stream out),
     ``overflow_count``, ``sample_count``, ``records_written``."""
 
-    def __init__(self, n_odometers: int, long_width: int = 32, fifo_depth: int = 16,
+    def __init__(self, n_odometers: int, long_width: int = 32, buffer_bytes: int = 1024,
                  timeout_width: int = 24) -> None:
-        if long_width > 32:
-            raise ValueError("the record holds 32-bit long counters: long_width <= 32")
-        if fifo_depth < 2:
-            raise ValueError("fifo_depth must be at least 2")
         self.n_odometers = n_odometers
         self.layout = record_struct(n_odometers)
         self.record_bytes = self.layout.size // 8
-        self.fifo_depth = fifo_depth
+        if long_width > 32:
+            raise ValueError("the record holds 32-bit long counters: long_width <= 32")
+        if buffer_bytes < self.record_bytes or buffer_bytes % 4:
+            raise ValueError(f"buffer_bytes must be a multiple of 4 that holds at least "
+                             f"one record ({self.record_bytes} bytes)")
+        assert self.record_bytes % 4 == 0
+        self.buffer_bytes = buffer_bytes
         super().__init__({
             "arm": In(1),
             "sample": In(1),
@@ -74,8 +87,9 @@ class RecordBuilder(wiring.Component):
     def elaborate(self, platform) -> Module:
         m = Module()
         st = Status
-        m.submodules.fifo = fifo = SyncFIFOBuffered(width=self.layout.size,
-                                                    depth=self.fifo_depth)
+        words = self.buffer_bytes // 4
+        record_words = self.record_bytes // 4
+        m.submodules.fifo = fifo = SyncFIFOBuffered(width=32, depth=words)
 
         timestamp = Signal(64)
         position = Signal(signed(32))
@@ -124,15 +138,26 @@ class RecordBuilder(wiring.Component):
         for i in range(self.n_odometers):
             m.d.comb += rec.long[i].eq(self.long_next[i])
 
-        m.d.comb += fifo.w_data.eq(rec)
+        # holding register -> shift register -> word FIFO
+        held = Signal(self.layout)
+        held_full = Signal()
+        shift = Signal(self.layout.size)
+        left = Signal(range(record_words + 1))
+        move = Signal()  # the held record goes to the shift register in this clock
+        m.d.comb += move.eq(held_full & (left == 0) & (fifo.w_level <= words - record_words))
+        with m.If(move):
+            m.d.sync += [shift.eq(held), left.eq(record_words), held_full.eq(0)]
+        with m.Elif(left != 0):
+            m.d.sync += [shift.eq(shift >> 32), left.eq(left - 1)]
+        m.d.comb += [fifo.w_data.eq(shift[:32]), fifo.w_en.eq(left != 0)]
+
         with m.If(self.sample & ~self.arm):
-            m.d.comb += fifo.w_en.eq(1)
             m.d.sync += [self.sample_count.eq(self.sample_count + 1),
                          position.eq(next_position), qep_pending.eq(0)]
             with m.If(~self.imu_valid):
                 m.d.sync += imu_new.eq(0)
-            with m.If(fifo.w_rdy):
-                m.d.sync += [overflow_pending.eq(0),
+            with m.If(~held_full | move):
+                m.d.sync += [held.eq(rec), held_full.eq(1), overflow_pending.eq(0),
                              self.records_written.eq(self.records_written + 1)]
             with m.Else():
                 m.d.sync += [overflow_pending.eq(1),
@@ -140,14 +165,20 @@ class RecordBuilder(wiring.Component):
         with m.Elif(self.qep_error & ~self.arm):
             m.d.sync += qep_pending.eq(1)
 
-        # serialiser: one record at a time, least significant byte first
-        shift = Signal(self.layout.size)
-        left = Signal(range(self.record_bytes + 1))
-        m.d.comb += [self.records.payload.eq(shift[:8]), self.records.valid.eq(left != 0)]
-        with m.If(left == 0):
-            m.d.comb += fifo.r_en.eq(1)
-            with m.If(fifo.r_rdy):
-                m.d.sync += [shift.eq(fifo.r_data), left.eq(self.record_bytes)]
+        # word FIFO -> bytes, least significant first, no bubble between words
+        word = Signal(32)
+        word_left = Signal(range(5))
+        take = Signal()  # the serialiser can load a word in this clock
+        m.d.comb += [
+            self.records.payload.eq(word[:8]),
+            self.records.valid.eq(word_left != 0),
+            take.eq((word_left == 0) | ((word_left == 1) & self.records.ready)),
+            fifo.r_en.eq(take),
+        ]
+        with m.If(take & fifo.r_rdy):
+            m.d.sync += [word.eq(fifo.r_data), word_left.eq(4)]
+        with m.Elif(take):
+            m.d.sync += word_left.eq(0)
         with m.Elif(self.records.ready):
-            m.d.sync += [shift.eq(shift >> 8), left.eq(left - 1)]
+            m.d.sync += [word.eq(word >> 8), word_left.eq(word_left - 1)]
         return m

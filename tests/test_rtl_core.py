@@ -21,8 +21,8 @@ def random_stream(rng, n, steps, period, reverse=False):
     return CountStream(rng.integers(lo, hi + 1, (steps, n)), period)
 
 
-def simulate_core(n, sd, waves, n_cycles, enable_mask=None, ready=lambda t: True, depth=16):
-    dut = SamplingCore(n, fifo_depth=depth)
+def simulate_core(n, sd, waves, n_cycles, enable_mask=None, ready=lambda t: True):
+    dut = SamplingCore(n)
     levels = [w.levels(n_cycles + 1) for w in waves]
     out = bytearray()
 

@@ -19,11 +19,12 @@ def f32_bits(x: float) -> int:
     return int(np.float32(x).view(np.uint32))
 
 
-def simulate(events, n_cycles, ready=lambda t: True, fifo_depth=16, imu_timeout=5):
+def simulate(events, n_cycles, ready=lambda t: True, buffer_records=16, imu_timeout=5):
     """``events[t]``: dict of inputs for clock t (``sample``, ``reverse``, ``mask``,
     ``long`` (list), ``qep``, ``imu`` (roll, pitch, yaw, counter), ``arm``); returns the
     records received and the builder's counters at the end."""
-    dut = RecordBuilder(N, fifo_depth=fifo_depth)
+    record_bytes = record_layout(N).size
+    dut = RecordBuilder(N, buffer_bytes=buffer_records * record_bytes + 4 * (record_bytes // 8))
     out = bytearray()
     final = {}
 
@@ -66,11 +67,11 @@ def sample(mask=1, long=(0, 0, 0), reverse=0, **kw):
 
 
 def test_fields_are_those_of_the_sample_clock():
-    events = {0: {"arm": 1}, 5: sample(0b001, (16, 12, 15)), 9: sample(0b010, (3, -16, 9), 1),
-              12: sample(0b110, (20, 30, 40))}
+    events = {0: {"arm": 1}, 5: sample(0b001, (16, 12, 15)),
+              25: sample(0b010, (3, -16, 9), 1), 45: sample(0b110, (20, 30, 40))}
     rec, final = simulate(events, 200)
     assert rec["sample_index"].tolist() == [0, 1, 2]
-    assert rec["timestamp"].tolist() == [5, 9, 12]  # clocks since arm (arm = 0)
+    assert rec["timestamp"].tolist() == [5, 25, 45]  # clocks since arm (arm = 0)
     assert rec["position"].tolist() == [1, 0, 1]
     assert rec["trigger_mask"].tolist() == [1, 2, 6]
     assert rec["long"].tolist() == [[16, 12, 15], [3, -16, 9], [20, 30, 40]]
@@ -80,31 +81,33 @@ def test_fields_are_those_of_the_sample_clock():
 
 
 def test_arm_restarts_index_timestamp_and_position_and_ignores_its_own_sample():
-    events = {0: {"arm": 1}, 3: sample(), 4: sample(), 10: {"arm": 1, **sample()},
-              14: sample()}
+    events = {0: {"arm": 1}, 3: sample(), 20: sample(), 40: {"arm": 1, **sample()},
+              60: sample()}
     rec, final = simulate(events, 200)
     assert rec["sample_index"].tolist() == [0, 1, 0]
-    assert rec["timestamp"].tolist() == [3, 4, 4]
+    assert rec["timestamp"].tolist() == [3, 20, 20]
     assert rec["position"].tolist() == [1, 2, 1]
     assert final["records_written"] == 1
 
 
 def test_qep_error_is_flagged_in_its_clock_or_the_next_sample():
-    events = {0: {"arm": 1}, 3: {"qep": 1}, 6: sample(), 8: sample(), 10: sample(qep=1),
-              12: sample()}
+    events = {0: {"arm": 1}, 3: {"qep": 1}, 20: sample(), 40: sample(), 60: sample(qep=1),
+              80: sample()}
     rec, _ = simulate(events, 250)
     qep = (rec["status"] & int(Status.QEP_ERROR)) != 0
     assert qep.tolist() == [True, False, True, False]
 
 
 def test_imu_words_fresh_and_stale():
-    timeout = 5
-    events = {0: {"arm": 1}, 2: sample(imu=(10.5, -2.0, 170.25, 7)), 4: sample(), 6: sample(),
-              7: sample(), 8: sample(), 10: sample(imu=(11.0, -1.0, 171.0, 8)), 12: sample()}
-    rec, _ = simulate(events, 400, imu_timeout=timeout)
+    timeout = 100
+    events = {0: {"arm": 1}, 20: sample(imu=(10.5, -2.0, 170.25, 7)), 40: sample(),
+              60: sample(), 120: sample(), 133: sample(),
+              160: sample(imu=(11.0, -1.0, 171.0, 8)), 180: sample()}
+    rec, _ = simulate(events, 600, imu_timeout=timeout)
     stale = ((rec["status"] & STALE) != 0).tolist()
-    # the packet of clock 2 is visible from clock 3, age 1 there: ages 2, 4, 5, 6 at the
-    # samples of clocks 4, 6, 7, 8; the sample in the clock of a new packet sees the old one
+    # the packet of clock 20 is visible from clock 21, age 1 there: ages 20, 40, 100, 113,
+    # 140 at the samples of clocks 40, 60, 120, 133, 160 (stale above 100); the sample in
+    # the clock of a new packet sees the old one
     assert stale == [True, False, False, False, True, True, False]
     assert rec["imu_fresh"].tolist() == [0, 1, 0, 0, 0, 0, 1]
     assert rec["imu_roll"].tolist() == [0.0, 10.5, 10.5, 10.5, 10.5, 10.5, 11.0]
@@ -112,19 +115,30 @@ def test_imu_words_fresh_and_stale():
     assert rec["imu_counter"].tolist() == [0, 7, 7, 7, 7, 7, 8]
 
 
-@pytest.mark.parametrize("depth", [2, 4])
+def test_a_burst_beyond_the_holding_register_is_dropped_and_flagged():
+    # a sample moves out word by word (record_size / 4 clocks); meanwhile one more is
+    # held, a third in that time is dropped
+    events = {0: {"arm": 1}, 10: sample(), 11: sample(), 12: sample(), 100: sample()}
+    rec, final = simulate(events, 400)
+    assert rec["sample_index"].tolist() == [0, 1, 3]
+    assert ((rec["status"] & int(Status.OVERFLOW)) != 0).tolist() == [False, False, True]
+    assert final["overflow_count"] == 1 and final["records_written"] == 3
+
+
+@pytest.mark.parametrize("depth", [1, 2, 4])
 def test_back_pressure_counts_and_flags_every_dropped_sample(depth):
     # 20 samples while ready is low, then ready, then 3 more samples once drained
     stalled, late = 20, [1500, 1600, 1700]
     events = {0: {"arm": 1}}
-    clocks = [3 + 4 * k for k in range(stalled)] + late
+    clocks = [3 + 20 * k for k in range(stalled)] + late
     for k, t in enumerate(clocks):
         events[t] = sample(long=(k, 2 * k, -k))
-    rec, final = simulate(events, 2000, ready=lambda t: t > 4 * stalled + 10,
-                          fifo_depth=depth)
+    rec, final = simulate(events, 2000, ready=lambda t: t > 20 * stalled + 10,
+                          buffer_records=depth)
     idx = rec["sample_index"].astype(int)
     n_samples = len(clocks)
-    assert depth <= len(rec) - len(late) < stalled
+    # whole records only: the buffer's records plus the held one got through
+    assert len(rec) - len(late) == depth + 1
     assert idx[-len(late):].tolist() == list(range(stalled, n_samples))
     assert final["sample_count"] == n_samples
     assert final["records_written"] == len(rec)
@@ -141,7 +155,7 @@ def test_slow_reader_without_overflow_loses_nothing():
     for k in range(12):
         events[2 + 150 * k] = sample(long=(k, k, k))
     r = np.random.default_rng(5).random(4000) < 0.5
-    rec, final = simulate(events, 4000, ready=lambda t: bool(r[t]), fifo_depth=2)
+    rec, final = simulate(events, 4000, ready=lambda t: bool(r[t]), buffer_records=1)
     assert rec["sample_index"].tolist() == list(range(12))
     assert final["overflow_count"] == 0
     assert not np.any(rec["status"] & int(Status.OVERFLOW))
@@ -149,4 +163,5 @@ def test_slow_reader_without_overflow_loses_nothing():
 
 def test_parameters_are_checked(refused):
     refused(lambda: RecordBuilder(3, long_width=33), "long_width <= 32")
-    refused(lambda: RecordBuilder(3, fifo_depth=1), "at least 2")
+    refused(lambda: RecordBuilder(3, buffer_bytes=44), "at least one record")
+    refused(lambda: RecordBuilder(3, buffer_bytes=50), "multiple of 4")
