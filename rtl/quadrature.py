@@ -19,9 +19,14 @@ later (see :func:`latency`).
 Maximum input rate: a channel's level must hold ``F = max(filter_cycles, 1)`` clocks to
 pass the filter, and two edges must not reach the decoder in the same clock, so edges
 must be at least ``F`` clocks apart on one channel and one clock apart on the two
-channels; a steady encoder (edges evenly spaced, A and B alternating) is counted
-without loss up to one edge every ``ceil(F / 2)`` clocks: 25 M counts/s at 50 MHz with
-a 3-clock filter (``docs/BENCHMARKS.md`` measures it).
+channels. A steady encoder (edges evenly spaced, A and B alternating) is therefore
+counted without loss up to one edge every ``F / 2`` clocks, ``2 f_clk / F`` counts/s
+(33 M counts/s at 50 MHz with a 3-clock filter, 50 M with the filter off), whatever
+its phase to the clock; ``bench/count_rate.py`` measures it (docs/BENCHMARKS.md). An
+encoder's quadrature phase error eats into that margin, and reversing at full speed
+makes one pulse half as long: below the filter length that pulse is dropped as a
+glitch together with its counterpart, so one count each way vanishes and the net count
+stays exact.
 
 Ref: Mesa hostmot2 qcountersf.vhd and the OpenCores quad_decoder (input filter, 4x
      decode, quadrature error flag QERR).

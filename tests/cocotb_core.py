@@ -222,10 +222,10 @@ async def test_illegal_transitions(dut):
 
 @cocotb.test()
 async def test_maximum_edge_rate(dut):
-    # a steady encoder at the documented limit: one edge every ceil(F/2) clocks, A and B
-    # alternating, so each channel holds F+1 >= F clocks
-    spacing = -(-FILTER // 2)
-    stream = CountStream(np.full((400, N), 1), spacing)
+    # a steady encoder at the documented limit, one edge every FILTER/2 clocks on average
+    # (2 counts per 3 clocks, A and B alternating), so each channel holds exactly FILTER
+    assert FILTER == 3
+    stream = CountStream(np.full((300, N), 2), 3)
     got = await check(dut, session(40), waves_from(stream), "maximum edge rate", 5)
     assert int(got["long"][-1, 0]) >= 40 * len(got) - 40
 

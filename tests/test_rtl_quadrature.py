@@ -90,6 +90,30 @@ def test_error_counter_saturates_and_clears():
     assert out[-1][2] == 0 and out[-1][3] == 0
 
 
-def test_bad_parameters_are_refused():
-    with pytest.raises(ValueError, match="filter_width and error_width must be at least 1"):
-        QuadratureDecoder(filter_width=0)
+def steady(period: float, n_edges: int, phase: float):
+    """Pin levels per clock of a steady forward encoder, one edge every ``period``
+    clocks (real time, sampled at whole clocks with ``phase``)."""
+    times = [phase + 6 + period * k for k in range(n_edges)]
+    levels, k = [], 0
+    for c in range(int(times[-1]) + 2):
+        while k < n_edges and times[k] <= c:
+            k += 1
+        levels.append(FORWARD[k % 4])
+    return levels
+
+
+@pytest.mark.parametrize("phase", [0.0, 0.3, 0.7])
+def test_documented_maximum_rate_is_counted_without_loss(phase):
+    # an edge every F/2 clocks: each channel holds exactly F clocks
+    out = run(steady(1.5, 300, phase), filter_cycles=3)
+    assert sum(c for c, *_ in out) == 300 and not any(e for _, e, _, _ in out)
+
+
+def test_above_the_maximum_rate_counts_are_lost():
+    out = run(steady(1.4, 300, 0.5), filter_cycles=3)
+    assert sum(c for c, *_ in out) < 300
+
+
+def test_bad_parameters_are_refused(refused):
+    refused(lambda: QuadratureDecoder(filter_width=0),
+            "filter_width and error_width must be at least 1")
