@@ -33,6 +33,7 @@ WAIVERS = ROOT / "rtl" / "verilator_waivers.vlt"
 # amaranth#594). Verilog-2005 rules (the later -g wins) make the initialisers time-0
 # events, so every ``always @*`` block runs once at start, as in Verilator and amaranth.sim.
 ICARUS_ARGS = ("-g2005",)
+ICARUS_DUMP_TOP = "odoscope_waves"
 
 
 def setup_verilator() -> Path | None:
@@ -69,6 +70,15 @@ def waves_enabled() -> bool:
     return os.environ.get("WAVES", "") not in ("", "0")
 
 
+def _icarus_dump_module(build_dir: Path, top: str) -> Path:
+    """A Verilog-2005 module that dumps ``top`` to ``<top>.fst`` (vvp runs with -fst)."""
+    path = build_dir / f"{ICARUS_DUMP_TOP}.v"
+    path.write_text(f"module {ICARUS_DUMP_TOP}();\ninitial begin\n"
+                    f'  $dumpfile("{build_dir / top}.fst");\n  $dumpvars(0, {top});\n'
+                    f"end\nendmodule\n")
+    return path
+
+
 def build(sim: str, verilog_text: str, top: str, name: str):
     """Build ``verilog_text`` for ``sim``; returns (runner, build folder)."""
     from cocotb_tools.runner import get_runner
@@ -81,20 +91,30 @@ def build(sim: str, verilog_text: str, top: str, name: str):
     build_dir = BUILD / f"{name}-{sim}-{key}"
     build_dir.mkdir(parents=True, exist_ok=True)
     runner = get_runner(sim)
-    sources = [build_dir / f"{top}.v"]
+    design = build_dir / f"{top}.v"
+    sources = [design]
     if sim == "verilator":
         sources.insert(0, WAIVERS)
+    elif waves:
+        # cocotb's own Icarus dump module is SystemVerilog; this one is Verilog-2005
+        sources.append(_icarus_dump_module(build_dir, top))
+        args += ["-s", ICARUS_DUMP_TOP]
     with open(build_dir / ".lock", "w") as lock:
         fcntl.flock(lock, fcntl.LOCK_EX)
-        if not sources[-1].exists() or sources[-1].read_text() != verilog_text:
-            sources[-1].write_text(verilog_text)
+        if not design.exists() or design.read_text() != verilog_text:
+            design.write_text(verilog_text)
+        # the runner lets WAVES in the environment override its waves argument
+        saved = os.environ.pop("WAVES", None) if sim == "icarus" else None
         try:
             runner.build(sources=sources, hdl_toplevel=top, build_dir=build_dir,
-                         build_args=args, waves=waves, timescale=("1ns", "1ps"),
-                         log_file=build_dir / "build.log")
+                         build_args=args, waves=waves and sim == "verilator",
+                         timescale=("1ns", "1ps"), log_file=build_dir / "build.log")
         except (RuntimeError, SystemExit) as e:
             tail = (build_dir / "build.log").read_text()[-3000:]
             raise RuntimeError(f"{sim} build failed in {build_dir}:\n{tail}") from e
+        finally:
+            if saved is not None:
+                os.environ["WAVES"] = saved
     return runner, build_dir
 
 

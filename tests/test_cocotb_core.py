@@ -16,13 +16,18 @@ HERE = Path(__file__).resolve().parent
 SIMS = hdl.available_simulators()
 
 
-@pytest.mark.parametrize("n_odometers", [3, 4, 8])
-@pytest.mark.parametrize("sim", hdl.SIMULATORS)
-def test_core_against_golden_model(sim, n_odometers):
+def require(sim: str) -> None:
+    """Fail when ``sim`` is missing, unless make test could not install it (no root)."""
     if sim not in SIMS:
         if sim in os.environ.get("ODOSCOPE_UNINSTALLABLE", "").split():
             pytest.skip(f"{sim} is not installed and make test could not install it (no root)")
         pytest.fail(f"{sim} is not installed here: make test installs it")
+
+
+@pytest.mark.parametrize("n_odometers", [3, 4, 8])
+@pytest.mark.parametrize("sim", hdl.SIMULATORS)
+def test_core_against_golden_model(sim, n_odometers):
+    require(sim)
     from odoscope.rtl.export import core_verilog
 
     text, _ = core_verilog(n_odometers)
@@ -31,3 +36,24 @@ def test_core_against_golden_model(sim, n_odometers):
     print(f"SEED={seed}")
     hdl.run(runner, build_dir, "odoscope_core", "cocotb_core", HERE,
             {"N_ODOMETERS": str(n_odometers), "SEED": seed})
+
+
+@pytest.mark.parametrize("sim", hdl.SIMULATORS)
+def test_waves_are_written_on_request(sim, monkeypatch):
+    require(sim)
+    from odoscope.rtl.export import core_verilog
+
+    monkeypatch.setenv("WAVES", "1")
+    text, _ = core_verilog(1)
+    runner, build_dir = hdl.build(sim, text, "odoscope_core", "core1-waves")
+    suffix = ".fst" if sim == "icarus" else ".vcd"
+    old = [*build_dir.glob(f"*{suffix}"), *hdl.WAVES_DIR.glob(f"{build_dir.name}-*")]
+    for path in old:  # traces of an earlier run must not count
+        path.unlink()
+    hdl.run(runner, build_dir, "odoscope_core", "cocotb_core", HERE,
+            {"N_ODOMETERS": "1", "SEED": "1"}, testcase="test_constant_speed")
+    traces = list(hdl.WAVES_DIR.glob(f"{build_dir.name}-*{suffix}"))
+    assert len(traces) == 1 and traces[0].stat().st_size > 1000
+    if suffix == ".vcd":
+        head = traces[0].read_text(errors="replace")[:20000]
+        assert "$scope module" in head and "records__valid" in head
