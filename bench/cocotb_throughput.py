@@ -1,7 +1,7 @@
 """Benchmark: simulated throughput of the cocotb testbench on Icarus and Verilator.
 
-Run by ``make bench``. Builds the 3-odometer core for each simulator (build time
-reported apart), then runs every scenario of tests/cocotb_core.py on each, alternating
+Run by ``make bench``. Builds the 3-odometer core for each simulator from scratch in
+build/bench/sim/ (cold build time reported apart), then runs every scenario of tests/cocotb_core.py on each, alternating
 the simulators ``--repeat`` times, and reports simulated clock cycles per wall-clock
 second (cocotb's own sim time and real time per test, summed; 50 MHz clock). Icarus
 and Verilator are measured side by side in one run, so their ratio is the figure to
@@ -11,6 +11,7 @@ quote on a shared machine.
 from __future__ import annotations
 
 import argparse
+import shutil
 import sys
 import time
 import xml.etree.ElementTree as ET
@@ -22,6 +23,7 @@ from odoscope.sim import hdl
 ROOT = Path(__file__).resolve().parent.parent
 TESTS = ROOT / "tests"
 CLOCK_NS = 20.0
+COLD_BUILD = ROOT / "build" / "bench" / "sim"
 
 
 def totals(results: Path) -> tuple[float, float, int]:
@@ -48,6 +50,8 @@ def main(argv: list[str] | None = None) -> int:
               f"them)", file=sys.stderr)
         return 1
     text, _ = core_verilog(args.odometers)
+    shutil.rmtree(COLD_BUILD, ignore_errors=True)
+    hdl.BUILD = COLD_BUILD  # cold builds, apart from the test suite's cache
     built = {}
     for sim in sims:
         t = time.perf_counter()
@@ -68,7 +72,7 @@ def main(argv: list[str] | None = None) -> int:
                 best[sim] = (sim_ns, wall)
     print(f"cocotb testbench (tests/cocotb_core.py, all scenarios), {args.odometers} "
           f"odometers, best of {args.repeat} alternating runs\n")
-    print("| simulator | build (s) | simulated cycles | wall (s) | cycles/s |")
+    print("| simulator | cold build (s) | simulated cycles | wall (s) | cycles/s |")
     print("| --- | ---: | ---: | ---: | ---: |")
     rate = {}
     for sim in sims:
@@ -78,9 +82,8 @@ def main(argv: list[str] | None = None) -> int:
         print(f"| {sim} | {built[sim][2]:.1f} | {cycles:,.0f} | {wall:.2f} | "
               f"{rate[sim]:,.0f} |")
     if "icarus" in rate and "verilator" in rate:
-        print(f"\nVerilator / Icarus: {rate['verilator'] / rate['icarus']:.2f}x. Wall time "
-              f"includes the Python testbench and bus models; builds are cached by content "
-              f"in build/sim/, so a build shown near 0 s was cached.")
+        print(f"\nVerilator / Icarus: {rate['verilator'] / rate['icarus']:.2f}x (wall time "
+              f"includes the Python testbench and bus models)")
     return 0
 
 
