@@ -1,11 +1,11 @@
 """Benchmark: simulated throughput of the cocotb testbench on Icarus and Verilator.
 
 Run by ``make bench``. Builds the 3-odometer core for each simulator from scratch in
-build/bench/sim/ (cold build time reported apart), then runs every scenario of tests/cocotb_core.py on each, alternating
-the simulators ``--repeat`` times, and reports simulated clock cycles per wall-clock
-second (cocotb's own sim time and real time per test, summed; 50 MHz clock). Icarus
-and Verilator are measured side by side in one run, so their ratio is the figure to
-quote on a shared machine.
+build/bench/sim/ (cold build time reported apart), then runs every scenario of
+tests/cocotb_core.py on each, alternating the simulators ``--repeat`` times, and
+reports simulated clock cycles per wall-clock second (cocotb's own sim time and real
+time per test, summed; 50 MHz clock). Icarus and Verilator are measured side by side
+in one run, so their ratio is the figure to quote on a shared machine.
 """
 
 from __future__ import annotations

@@ -1,6 +1,7 @@
 """Shared pytest fixtures."""
 
 import gc
+import re
 import warnings
 
 import pytest
@@ -9,14 +10,14 @@ from amaranth.hdl import UnusedElaboratable
 
 @pytest.fixture
 def refused():
-    """``refused(make, match)``: ``make()`` raises ValueError matching ``match``. The
-    half-built component it leaves is collected here, so Amaranth does not warn at exit
-    that it was never elaborated."""
+    """``refused(make, message)``: ``make()`` raises ValueError with exactly ``message``.
+    The half-built component it leaves is collected here, so Amaranth does not warn at
+    exit that it was never elaborated."""
 
-    def check(make, match: str) -> None:
+    def check(make, message: str) -> None:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", UnusedElaboratable)
-            with pytest.raises(ValueError, match=match):
+            with pytest.raises(ValueError, match=f"^{re.escape(message)}$"):
                 make()
             gc.collect()
 

@@ -69,3 +69,8 @@ def test_core_matches_golden_model(seed, n, reverse):
     want = golden.run(header, expected_stream(waves, n_cycles))
     assert len(want) > 5
     assert np.array_equal(got, want)
+
+
+def test_odometer_count_is_checked(refused):
+    refused(lambda: SamplingCore(0), "n_odometers must be in 1..16, not 0")
+    refused(lambda: SamplingCore(17), "n_odometers must be in 1..16, not 17")

@@ -83,4 +83,4 @@ def test_long_counter_wraps_at_its_width():
 
 
 def test_narrow_widths_are_refused(refused):
-    refused(lambda: OdometerCounters(long_width=1), "at least 2 bits")
+    refused(lambda: OdometerCounters(long_width=1), "counter widths must be at least 2 bits")

@@ -162,6 +162,8 @@ def test_slow_reader_without_overflow_loses_nothing():
 
 
 def test_parameters_are_checked(refused):
-    refused(lambda: RecordBuilder(3, long_width=33), "long_width <= 32")
-    refused(lambda: RecordBuilder(3, buffer_bytes=44), "at least one record")
-    refused(lambda: RecordBuilder(3, buffer_bytes=50), "multiple of 4")
+    refused(lambda: RecordBuilder(3, long_width=33),
+            "the record holds 32-bit long counters: long_width <= 32")
+    message = "buffer_bytes must be a multiple of 4 that holds at least one record (48 bytes)"
+    refused(lambda: RecordBuilder(3, buffer_bytes=44), message)
+    refused(lambda: RecordBuilder(3, buffer_bytes=50), message)

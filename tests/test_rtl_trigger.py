@@ -67,4 +67,4 @@ def test_disabled_or_inactive_never_triggers():
 
 
 def test_odometer_count_is_checked(refused):
-    refused(lambda: DistanceTrigger(17), "1..16")
+    refused(lambda: DistanceTrigger(17), "n_odometers must be in 1..16, not 17")
