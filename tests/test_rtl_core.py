@@ -46,7 +46,8 @@ def simulate_core(n, sd, waves, n_cycles, enable_mask=None, ready=lambda t: True
     sim.add_clock(1e-6)
     sim.add_testbench(tb)
     sim.run()
-    header = SessionHeader(n, sd, (80000.0,) * n, tuple(360.0 * i / n for i in range(n)), 0.1)
+    header = SessionHeader(n, sd, (80000.0,) * n, tuple(360.0 * i / n for i in range(n)), 0.1,
+                           enable_mask=enable_mask)
     return header, np.frombuffer(bytes(out), header.record.dtype)
 
 
@@ -74,3 +75,16 @@ def test_core_matches_golden_model(seed, n, reverse):
 def test_odometer_count_is_checked(refused):
     refused(lambda: SamplingCore(0), "n_odometers must be in 1..16, not 0")
     refused(lambda: SamplingCore(17), "n_odometers must be in 1..16, not 17")
+
+
+def test_core_matches_golden_model_under_back_pressure_with_an_enable_mask():
+    rng = np.random.default_rng(7)
+    stream = random_stream(rng, 3, 40, 64)
+    waves = waves_for(stream)
+    n_cycles = stream.n_cycles + 20
+    stall = rng.random(n_cycles + 60 * 16 * 4) < 0.5
+    header, got = simulate_core(3, 7, waves, n_cycles, enable_mask=0b101,
+                                ready=lambda t: not stall[t])
+    want = golden.run(header, expected_stream(waves, n_cycles))
+    assert len(want) > 5
+    assert np.array_equal(got, want)
