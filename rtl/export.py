@@ -12,6 +12,7 @@ import json
 from pathlib import Path
 
 from amaranth.back import verilog
+from amaranth.hdl import Shape
 from amaranth.lib import wiring
 
 from .core import SamplingCore
@@ -35,7 +36,7 @@ def ports_of(component: wiring.Component) -> list[dict]:
         if isinstance(path[-1], int):  # array element: flattened into its parent
             continue
         flow = member.flow
-        width = member.shape.width if hasattr(member.shape, "width") else len(_value)
+        width = Shape.cast(member.shape).width
         ports.append({"name": name, "direction": "input" if flow == wiring.In else "output",
                       "width": width})
     return ports

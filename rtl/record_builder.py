@@ -13,25 +13,33 @@ into a shift register and writes it into a 32-bit FIFO (``buffer_bytes``, block 
 one word per clock, but only once the FIFO has room for the whole record, so the FIFO
 always holds whole records and the mover never stalls; a serialiser sends the FIFO's
 words as bytes. The buffer holds ``buffer_bytes // record_size`` records plus the held
-one, and accepts one record every ``record_size / 4`` clocks sustained (12 clocks for
-3 odometers), with one more absorbed in the holding register. A record-wide FIFO of
-the same depth would cost one block RAM per 16 bits of record width (24 on iCE40 for
-3 odometers).
+one. Sustained, the byte stream takes one record every ``record_size`` clocks (48 for 3
+odometers, 100 for 16) when ``ready`` stays high; faster sampling fills the buffer,
+bursts included, and then drops. A record-wide FIFO of the same depth would cost one
+block RAM per 16 bits of record width (24 on iCE40 for 3 odometers).
 
 Status (``odoscope.host.format.Status``):
 
 - REVERSE: the sample was triggered by reverse travel;
-- QEP_ERROR: a decoder flagged an illegal transition in this clock or since the
-  previous sample;
-- IMU_STALE: no IMU packet yet, or the latest is more than ``imu_timeout`` clocks old;
-- OVERFLOW: at an earlier sample since the last record written the holding register
-  was still occupied (the reader fell behind and the buffer was full), so that sample
-  was dropped (its index is skipped; ``overflow_count`` counts drops).
+- QEP_ERROR: a decoder flagged an illegal transition after the previous record's clock
+  and up to this one (errors at a dropped sample are carried to the next record);
+- IMU_STALE: no IMU packet in this session yet, or the latest is more than
+  ``imu_timeout`` clocks old;
+- OVERFLOW: a sample since the previous record found the holding register still
+  occupied (the buffer was full) and was dropped: its index is skipped and
+  ``overflow_count`` counts it. A drop after the last record of a session shows only in
+  ``overflow_count``.
 
 IMU: ``imu_valid`` marks the clock in which a new packet (``imu_roll``, ``imu_pitch``,
 ``imu_yaw`` raw float32 bits, ``imu_counter``) is complete; it is visible to samples
-from the next clock on. ``imu_fresh`` is 1 in the first sample after a new packet.
-Until the IMU receiver exists the core drives ``imu_valid`` low, so records say stale.
+from the next clock on. ``imu_fresh`` is 1 in the first record after a new packet.
+Arm forgets the packet of the previous session (unless one completes in the arm clock
+itself). The IMU inputs are ports of the core: until the IMU receiver drives them, tie
+``imu_valid`` low and every record says IMU_STALE.
+
+``busy``: a record is still on its way out (held, being moved, in the FIFO or in the
+serialiser). The core refuses ``arm`` while busy, so records of two sessions never
+mix and ``records_written`` always counts the records of the session being read.
 """
 
 from __future__ import annotations
@@ -45,21 +53,25 @@ from odoscope.host.format import Status
 
 from .layout import record_struct
 
-__all__ = ["RecordBuilder"]
+__all__ = ["LONG_WIDTH", "RecordBuilder"]
+
+#: Width of the long counters: the record's ``long`` field (i32). The host unwraps the
+#: counters modulo 2**32 between records, so a narrower hardware counter would need its
+#: width in the session header; the long counter is therefore fixed at the record's.
+LONG_WIDTH = 32
 
 
 class RecordBuilder(wiring.Component):
     """Ports: ``arm``, ``sample``, ``reverse``, ``mask``, ``long_next`` (array of N),
     ``qep_error``, IMU inputs, ``imu_timeout``; ``records`` (byte stream out),
-    ``overflow_count``, ``sample_count``, ``records_written``."""
+    ``overflow_count``, ``sample_count``, ``records_written``, ``busy``. ``arm`` must not
+    be raised while ``busy`` (the core guarantees it)."""
 
-    def __init__(self, n_odometers: int, long_width: int = 32, buffer_bytes: int = 1024,
+    def __init__(self, n_odometers: int, buffer_bytes: int = 1024,
                  timeout_width: int = 24) -> None:
         self.n_odometers = n_odometers
         self.layout = record_struct(n_odometers)
         self.record_bytes = self.layout.size // 8
-        if long_width > 32:
-            raise ValueError("the record holds 32-bit long counters: long_width <= 32")
         if buffer_bytes < self.record_bytes or buffer_bytes % 4:
             raise ValueError(f"buffer_bytes must be a multiple of 4 that holds at least "
                              f"one record ({self.record_bytes} bytes)")
@@ -70,7 +82,7 @@ class RecordBuilder(wiring.Component):
             "sample": In(1),
             "reverse": In(1),
             "mask": In(n_odometers),
-            "long_next": In(signed(long_width)).array(n_odometers),
+            "long_next": In(signed(LONG_WIDTH)).array(n_odometers),
             "qep_error": In(1),
             "imu_valid": In(1),
             "imu_roll": In(32),
@@ -82,6 +94,7 @@ class RecordBuilder(wiring.Component):
             "overflow_count": Out(32),
             "sample_count": Out(32),
             "records_written": Out(32),
+            "busy": Out(1),
         })
 
     def elaborate(self, platform) -> Module:
@@ -102,7 +115,8 @@ class RecordBuilder(wiring.Component):
         with m.Else():
             m.d.sync += timestamp.eq(timestamp + 1)
 
-        # latest IMU packet, its age and whether it is newer than the last sample
+        # latest IMU packet, its age and whether it is newer than the last record; a
+        # session starts without one (arm forgets the packet unless one completes then)
         imu = Signal(data.StructLayout({"roll": 32, "pitch": 32, "yaw": 32, "counter": 16}))
         have_imu = Signal()
         imu_new = Signal()
@@ -111,6 +125,8 @@ class RecordBuilder(wiring.Component):
             m.d.sync += [imu.roll.eq(self.imu_roll), imu.pitch.eq(self.imu_pitch),
                          imu.yaw.eq(self.imu_yaw), imu.counter.eq(self.imu_counter),
                          have_imu.eq(1), imu_new.eq(1), age.eq(1)]
+        with m.Elif(self.arm):
+            m.d.sync += [imu.eq(0), have_imu.eq(0), imu_new.eq(0), age.eq(0)]
         with m.Elif(~age.all()):
             m.d.sync += age.eq(age + 1)
         stale = ~have_imu | (age > self.imu_timeout)
@@ -153,14 +169,16 @@ class RecordBuilder(wiring.Component):
 
         with m.If(self.sample & ~self.arm):
             m.d.sync += [self.sample_count.eq(self.sample_count + 1),
-                         position.eq(next_position), qep_pending.eq(0)]
-            with m.If(~self.imu_valid):
-                m.d.sync += imu_new.eq(0)
+                         position.eq(next_position)]
             with m.If(~held_full | move):
                 m.d.sync += [held.eq(rec), held_full.eq(1), overflow_pending.eq(0),
+                             qep_pending.eq(0),
                              self.records_written.eq(self.records_written + 1)]
+                with m.If(~self.imu_valid):
+                    m.d.sync += imu_new.eq(0)
             with m.Else():
-                m.d.sync += [overflow_pending.eq(1),
+                # dropped: what it would have reported goes to the next record
+                m.d.sync += [overflow_pending.eq(1), qep_pending.eq(qep_pending | self.qep_error),
                              self.overflow_count.eq(self.overflow_count + 1)]
         with m.Elif(self.qep_error & ~self.arm):
             m.d.sync += qep_pending.eq(1)
@@ -181,4 +199,6 @@ class RecordBuilder(wiring.Component):
             m.d.sync += word_left.eq(0)
         with m.Elif(self.records.ready):
             m.d.sync += [word.eq(word >> 8), word_left.eq(word_left - 1)]
+        m.d.comb += self.busy.eq(held_full | (left != 0) | (fifo.r_level != 0)
+                                 | (word_left != 0))
         return m

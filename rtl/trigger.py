@@ -22,7 +22,7 @@ __all__ = ["DistanceTrigger"]
 
 class DistanceTrigger(wiring.Component):
     """Ports: ``short_next`` (array of N signed candidates), ``enable_mask`` (N bits),
-    ``sd`` (unsigned, counts, at least 1), ``active`` (the core is armed); ``sample``,
+    ``sd`` (unsigned, counts; 0 never triggers), ``active`` (the core is armed); ``sample``,
     ``forward``, ``reverse``, ``mask``."""
 
     def __init__(self, n_odometers: int, short_width: int = 20) -> None:
@@ -44,7 +44,7 @@ class DistanceTrigger(wiring.Component):
         m = Module()
         up, down = [], []
         for i, c in enumerate(self.short_next):
-            en = self.enable_mask[i] & self.active
+            en = self.enable_mask[i] & self.active & (self.sd != 0)
             up.append(en & (c >= self.sd))
             down.append(en & (c <= -self.sd))
         up, down = Cat(*up), Cat(*down)

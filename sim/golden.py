@@ -35,13 +35,15 @@ odometers (``enable_mask``) count in their long counters but never trigger.
 
 ``Status.QEP_ERROR`` is set in a record when a decoder flagged an illegal transition
 in a cycle after the previous sample and up to and including this one
-(``qep_error_cycles``: the cycles in which any decoder's error strobe fired).
+(``qep_error_cycles``: the cycles in which any decoder's error strobe fired). Like its
+counts, the errors of the arm cycle 0 and before belong to no session and are ignored.
 
-IMU fields: a packet that completed in cycle c is visible to samples taken in cycles
-> c. A record holds the latest visible packet; ``imu_fresh`` is 1 if that packet is
-newer than the one in the previous record. ``Status.IMU_STALE`` is set when no packet
-is visible yet (the IMU fields are then 0) or when the latest is more than
-``imu_timeout_cycles`` old (the fields keep the last packet).
+IMU fields: a packet that completed in cycle c >= 0 is visible to samples taken in
+cycles > c (packets before arm are forgotten). A record holds the latest visible
+packet; ``imu_fresh`` is 1 if that packet is newer than the one in the previous record.
+``Status.IMU_STALE`` is set when no packet is visible yet (the IMU fields are then 0)
+or when the latest is more than ``imu_timeout_cycles`` old (the fields keep the last
+packet).
 
 The trigger recursion is sequential by nature (each sample depends on where the last
 one reset the short counters); the model runs one scalar step per sample with
@@ -196,6 +198,7 @@ class GoldenModel:
         status |= self._imu_fields(rec, cycles, imu)
         if qep_error_cycles is not None and len(qep_error_cycles) and len(cycles):
             errors = np.sort(np.asarray(qep_error_cycles, np.int64))
+            errors = errors[errors > 0]
             upto = np.searchsorted(errors, cycles, "right")
             since = upto - np.concatenate([[0], upto[:-1]])
             status |= np.where(since > 0, int(Status.QEP_ERROR), 0).astype(np.uint16)
@@ -207,8 +210,9 @@ class GoldenModel:
         stale = np.full(len(cycles), int(Status.IMU_STALE), np.uint16)
         if imu is None or len(imu.cycle) == 0 or len(cycles) == 0:
             return stale
+        first = int(np.searchsorted(imu.cycle, 0, "left"))  # packets before arm: forgotten
         idx = np.searchsorted(imu.cycle, cycles, "left") - 1
-        have = idx >= 0
+        have = idx >= first
         j = np.maximum(idx, 0)
         for name, src in (("imu_roll", imu.roll), ("imu_pitch", imu.pitch),
                           ("imu_yaw", imu.yaw), ("imu_counter", imu.counter)):

@@ -162,8 +162,54 @@ def test_slow_reader_without_overflow_loses_nothing():
 
 
 def test_parameters_are_checked(refused):
-    refused(lambda: RecordBuilder(3, long_width=33),
-            "the record holds 32-bit long counters: long_width <= 32")
     message = "buffer_bytes must be a multiple of 4 that holds at least one record (48 bytes)"
     refused(lambda: RecordBuilder(3, buffer_bytes=44), message)
     refused(lambda: RecordBuilder(3, buffer_bytes=50), message)
+
+
+def test_a_dropped_sample_passes_its_qep_error_and_imu_packet_on():
+    # 10 held, 11 held (10 moving), 12 dropped with a QEP error in its clock, an IMU
+    # packet at 11 first seen by the dropped sample; 13 QEP error, 14 dropped again
+    events = {0: {"arm": 1}, 10: sample(), 11: sample(imu=(1.0, 2.0, 3.0, 5)),
+              12: sample(qep=1), 100: sample()}
+    rec, final = simulate(events, 400)
+    assert rec["sample_index"].tolist() == [0, 1, 3]
+    status = rec["status"]
+    assert ((status & int(Status.OVERFLOW)) != 0).tolist() == [False, False, True]
+    assert ((status & int(Status.QEP_ERROR)) != 0).tolist() == [False, False, True]
+    assert rec["imu_fresh"].tolist() == [0, 0, 1] and rec["imu_counter"][2] == 5
+    assert final["overflow_count"] == 1
+
+
+def test_arm_forgets_the_previous_sessions_imu_packet():
+    packet = (4.0, 5.0, 6.0, 9)
+    events = {0: {"arm": 1}, 5: {"imu": packet}, 20: sample(), 100: {"arm": 1},
+              120: sample(), 200: {"arm": 1, "imu": packet}, 220: sample()}
+    rec, _ = simulate(events, 500, imu_timeout=1000)
+    assert rec["imu_counter"].tolist() == [9, 0, 9]
+    assert rec["imu_fresh"].tolist() == [1, 0, 1]
+    assert ((rec["status"] & STALE) != 0).tolist() == [False, True, False]
+
+
+def test_busy_while_a_record_is_on_its_way_out():
+    dut = RecordBuilder(N)
+    trace = []
+
+    async def tb(ctx):
+        ctx.set(dut.imu_timeout, 5)
+        for t in range(200):
+            ctx.set(dut.arm, t == 0)
+            ctx.set(dut.sample, t == 10)
+            ctx.set(dut.records.ready, t >= 50)
+            trace.append((ctx.get(dut.busy), ctx.get(dut.records.valid)))
+            await ctx.tick()
+
+    sim = Simulator(dut)
+    sim.add_clock(1e-6)
+    sim.add_testbench(tb)
+    sim.run()
+    busy = [b for b, _ in trace]
+    last_byte = max(t for t, (_, v) in enumerate(trace) if v)
+    assert not any(busy[:11]) and all(busy[11 : last_byte + 1])
+    assert not any(busy[last_byte + 1 :])
+    assert last_byte == 50 + record_layout(N).size - 1
