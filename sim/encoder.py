@@ -9,7 +9,7 @@ error flag). :meth:`expected_counts` is then what the decoder must deliver, as a
 cycle-level :class:`~odoscope.sim.streams.CountStream` for the golden model.
 
 The same waveform drives amaranth.sim testbenches (:meth:`levels`, one entry per
-clock) and the cocotb bus model (:mod:`odoscope.sim.cocotb_encoder`).
+clock) and the cocotb bus model (:mod:`odoscope.sim.quadrature_bus`).
 
 Gray sequence, forward (A leads B): (0,0) -> (1,0) -> (1,1) -> (0,1) -> (0,0).
 """
@@ -64,14 +64,24 @@ class QuadratureWaveform:
 
     def with_illegal(self, k: int) -> QuadratureWaveform:
         """Merge count k+1 into count k's cycle: both channels change at once there.
-        Both counts vanish from the expectation and an error is expected instead."""
+        Both counts vanish from the expectation and an error is expected instead. ``k``
+        indexes the counts still expected, so faults can be added in any order."""
         if not 0 <= k < len(self.count_cycles) - 1 or self.count_steps[k] != \
                 self.count_steps[k + 1]:
             raise ValueError("an illegal transition needs two consecutive same-direction counts")
+        # the pin transitions of counts k and k+1 (glitches add others: find them by cycle)
+        pins = np.searchsorted(self.cycle, self.count_cycles[[k, k + 1]] - self.latency)
+        if np.any(pins >= len(self.cycle)) or np.any(
+                self.cycle[np.minimum(pins, len(self.cycle) - 1)]
+                != self.count_cycles[[k, k + 1]] - self.latency):
+            raise ValueError("the pin transitions of these counts are not in the waveform")
+        if pins[1] != pins[0] + 1:
+            raise ValueError("a glitch lies between these two counts: add it after the "
+                             "illegal transition")
         keep = np.ones(len(self.cycle), bool)
-        keep[k] = False  # the pins jump straight to the state after count k+1
+        keep[pins[0]] = False  # the pins jump straight to the state after count k+1
         cyc = self.cycle.copy()
-        cyc[k + 1] = self.cycle[k]
+        cyc[pins[1]] = self.cycle[pins[0]]
         ck = np.ones(len(self.count_cycles), bool)
         ck[[k, k + 1]] = False
         errors = np.sort(np.append(self.error_cycles, self.count_cycles[k]))

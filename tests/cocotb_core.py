@@ -69,43 +69,66 @@ class TB:
 
     async def session(self, header: SessionHeader, waves: list[QuadratureWaveform],
                       pause=None, imu: ImuStream | None = None,
-                      filter_cycles: int = FILTER) -> np.ndarray:
+                      filter_cycles: int = FILTER,
+                      imu_timeout: int = IMU_TIMEOUT) -> np.ndarray:
         """Arm, play ``waves`` (and ``imu``), drain, stop; returns the records received."""
+        sink = await self.start(header, waves, pause, imu, filter_cycles, imu_timeout)
+        await self.play_done()
+        await self.drain(sink, header)
+        await self.stop()
+        return np.frombuffer(bytes(sink.data), header.record.dtype)
+
+    async def start(self, header: SessionHeader, waves: list[QuadratureWaveform],
+                    pause=None, imu: ImuStream | None = None, filter_cycles: int = FILTER,
+                    imu_timeout: int = IMU_TIMEOUT) -> ByteStreamSink:
+        """Configure, arm (cycle 0) and start playing; returns the running sink."""
         dut = self.dut
         source = QuadratureSource(dut.clk, dut.enc_a, dut.enc_b, waves)
         source.set_idle()
         dut.sd.value = header.sampling_distance
         dut.enable_mask.value = header.enable_mask
         dut.filter_cycles.value = filter_cycles
-        dut.imu_timeout.value = IMU_TIMEOUT
+        dut.imu_timeout.value = imu_timeout
         await ClockCycles(dut.clk, 8)  # let idle levels through the synchronisers
         sink = ByteStreamSink(dut.clk, dut.records__payload, dut.records__valid,
                               dut.records__ready, pause)
         await RisingEdge(dut.clk)
         dut.arm.value = 1  # cycle 0
-        play = cocotb.start_soon(source.run(0))
+        self.tasks = [cocotb.start_soon(source.run(0))]
         cocotb.start_soon(sink.run())
-        imu_task = cocotb.start_soon(self._imu(imu)) if imu is not None else None
+        if imu is not None:
+            self.tasks.append(cocotb.start_soon(self._imu(imu)))
         await RisingEdge(dut.clk)
         dut.arm.value = 0
-        await play
-        if imu_task is not None:
-            await imu_task
-        await ClockCycles(dut.clk, LAT + 4)
-        record_bytes = header.record.size
+        self.source = source
+        return sink
+
+    async def play_done(self) -> None:
+        """Wait for the stimulus to end and its last counts to pass the decoders."""
+        for task in self.tasks:
+            await task
+        await ClockCycles(self.dut.clk, LAT + 4)
+        self.n_cycles = self.source.last_cycle + LAT + 8
+
+    async def drain(self, sink: ByteStreamSink, header: SessionHeader) -> None:
+        """Wait until every record written has been received and the core is idle."""
+        dut = self.dut
         for _ in range(200_000):
             await RisingEdge(dut.clk)
             await ReadOnly()
-            done = len(sink.data) == int(dut.records_written.value) * record_bytes
-            if done and not dut.records__valid.value:
+            complete = len(sink.data) == int(dut.records_written.value) * header.record.size
+            if complete and not dut.busy.value:
                 break
-        await RisingEdge(dut.clk)
-        dut.stop.value = 1
+        else:
+            raise AssertionError(f"seed {SEED}: the record stream did not drain")
         sink.stop()
+        await RisingEdge(dut.clk)  # out of the read-only phase
+
+    async def stop(self) -> None:
+        dut = self.dut
+        dut.stop.value = 1
         await RisingEdge(dut.clk)
         dut.stop.value = 0
-        self.n_cycles = source.last_cycle + LAT + 8
-        return np.frombuffer(bytes(sink.data), header.record.dtype)
 
     async def _imu(self, imu: ImuStream) -> None:
         dut = self.dut
@@ -123,10 +146,10 @@ class TB:
             dut.imu_valid.value = 0
 
 
-def expected(header, waves, n_cycles, imu=None) -> np.ndarray:
+def expected(header, waves, n_cycles, imu=None, imu_timeout=IMU_TIMEOUT) -> np.ndarray:
     errors = np.concatenate([w.error_cycles for w in waves]) if waves else None
     return golden.run(header, expected_stream(waves, n_cycles), imu,
-                      imu_timeout_cycles=IMU_TIMEOUT, qep_error_cycles=errors)
+                      imu_timeout_cycles=imu_timeout, qep_error_cycles=errors)
 
 
 def compare(got: np.ndarray, want: np.ndarray, what: str) -> None:
@@ -141,8 +164,10 @@ async def check(dut, header, waves, what, min_records=1, **kw) -> np.ndarray:
     tb = TB(dut)
     await tb.reset()
     got = await tb.session(header, waves, **kw)
-    want = expected(header, waves, tb.n_cycles, kw.get("imu"))
-    assert len(want) >= min_records, f"{what}: stimulus too short ({len(want)} records)"
+    want = expected(header, waves, tb.n_cycles, kw.get("imu"),
+                    kw.get("imu_timeout", IMU_TIMEOUT))
+    assert len(want) >= min_records, (
+        f"{what} (seed {SEED}): stimulus too short ({len(want)} records)")
     compare(got, want, what)
     return got
 
@@ -174,10 +199,13 @@ async def test_one_odometer_stalled(dut):
 
 @cocotb.test()
 async def test_all_stalled(dut):
-    counts = np.zeros((30, N), int)
-    counts[:3] = 2
-    got = await check(dut, session(20), waves_from(CountStream(counts, 48)), "all stalled", 0)
-    assert len(got) == 0
+    # every odometer stalls for 30 steps between two stretches of motion
+    counts = np.full((50, N), 4)
+    counts[10:40] = 0
+    got = await check(dut, session(20), waves_from(CountStream(counts, 48)), "all stalled", 4)
+    t = got["timestamp"].astype(int)
+    assert not np.any((t > 10 * 48 + LAT + 4) & (t <= 40 * 48)), f"seed {SEED}: sample in stall"
+    assert np.any(t > 40 * 48), f"seed {SEED}: no sample after the stall"
 
 
 @cocotb.test()
@@ -196,15 +224,42 @@ async def test_simultaneous_arrivals(dut):
 
 
 @cocotb.test()
+async def test_forward_and_reverse_in_one_clock(dut):
+    # odometer 0 forward and odometer 1 backward at the same rate reach +Sd and -Sd in
+    # the same clocks: forward wins, both are in the mask
+    if N < 2:
+        return
+    counts = np.zeros((40, N), int)
+    counts[:, 0], counts[:, 1] = 5, -5
+    got = await check(dut, session(10), waves_from(CountStream(counts, 40)), "fwd+rev", 10)
+    assert np.all(got["trigger_mask"] == 0b11) and not np.any(got["status"] & Status.REVERSE)
+    assert got["position"][-1] == len(got)
+
+
+@cocotb.test()
 async def test_glitches_shorter_than_filter(dut):
+    header = session(9)
     waves = waves_from(CountStream(np.full((30, N), 3), 64))
+    clean = expected(header, waves, 30 * 64 + 40)
     r = rng(4)
-    for i, w in enumerate(waves):
-        gaps = np.flatnonzero(np.diff(w.cycle) > 12)
-        for g in r.choice(gaps, size=min(6, len(gaps)), replace=False):
-            waves[i] = waves[i].with_glitch(int(w.cycle[g]) + 4, int(r.integers(1, FILTER)),
-                                            "a" if r.random() < 0.5 else "b")
-    await check(dut, session(9), waves, "glitches", 5)
+    placed = 0
+    for i in range(N):
+        w = waves[i]
+        # before the edge that triggers a sample, where a counted glitch would move it
+        triggers = clean["timestamp"][(clean["trigger_mask"] >> i) & 1 == 1].astype(int)
+        spots = [int(t) - LAT - FILTER - 5 for t in triggers]
+        gaps = np.flatnonzero(np.diff(w.cycle) > 12)  # and in random quiet stretches
+        spots += [int(w.cycle[g]) + 4 for g in r.choice(gaps, size=min(4, len(gaps)),
+                                                         replace=False)]
+        for at in spots:
+            try:
+                w = w.with_glitch(at, int(r.integers(1, FILTER)), "ab"[int(r.integers(2))])
+                placed += 1
+            except ValueError:
+                continue  # too close to a transition
+        waves[i] = w
+    assert placed >= 4 * N, f"seed {SEED}: only {placed} glitches placed"
+    await check(dut, header, waves, "glitches", 5)
 
 
 @cocotb.test()
@@ -218,6 +273,10 @@ async def test_illegal_transitions(dut):
     got = await check(dut, session(9), waves, "illegal transitions", 5)
     assert np.any(got["status"] & Status.QEP_ERROR)
     assert int(dut.qep_error_flags.value) == (1 << N) - 1
+    counts = int(dut.qep_error_counts.value)
+    width = len(dut.qep_error_counts) // N
+    got_counts = [(counts >> (width * i)) & ((1 << width) - 1) for i in range(N)]
+    assert got_counts == [len(w.error_cycles) for w in waves], f"seed {SEED}: {got_counts}"
 
 
 @cocotb.test()
@@ -263,28 +322,91 @@ async def test_overflow_is_counted_and_flagged(dut):
     tb = TB(dut)
     await tb.reset()
     header = session(4)
-    # ready low for long stretches while samples keep coming: the FIFO must overflow
+    # ready low for long stretches while samples keep coming: the buffer fills (its
+    # whole records plus the held one), then samples are dropped; illegal transitions
+    # during the drops must reach the next record written
     pause = (bool(x) for x in itertools.cycle([True] * 3000 + [False] * 400))
     waves = waves_from(CountStream(np.full((120, N), 4), 40))
+    for i in range(N):
+        for k in (40, 120, 200, 300):
+            waves[i] = waves[i].with_illegal(k + 3 * i)
     got = await tb.session(header, waves, pause=pause)
     want = expected(header, waves, tb.n_cycles)
     idx = got["sample_index"].astype(np.int64)
+    capacity = 1024 // header.record.size + 1
     assert len(got) < len(want) and np.all(np.diff(idx) >= 1)
+    assert idx[:capacity].tolist() == list(range(capacity)) and idx[capacity] > capacity, (
+        f"seed {SEED}: the first drop should come after {capacity} records: {idx[:30]}")
     assert int(dut.overflow_count.value) == len(want) - len(got)
-    keep = want[idx]
-    gap = np.diff(np.concatenate([[-1], idx])) > 1
-    keep["status"] = keep["status"] | np.where(gap, int(Status.OVERFLOW), 0).astype(np.uint16)
+    # each kept record: its own fields, OVERFLOW after a gap, and the QEP errors of the
+    # samples dropped since the previous record
+    keep = want[idx].copy()
+    prev = np.concatenate([[-1], idx[:-1]])
+    qep = (want["status"] & int(Status.QEP_ERROR)) != 0
+    for k, (a, b) in enumerate(zip(prev.tolist(), idx.tolist(), strict=True)):
+        if b - a > 1:
+            keep["status"][k] |= int(Status.OVERFLOW)
+            if qep[a + 1 : b].any():
+                keep["status"][k] |= int(Status.QEP_ERROR)
     compare(got, keep, "overflow")
     assert np.any(got["status"] & Status.OVERFLOW)
+    dropped_qep = [qep[a + 1 : b].any() for a, b in zip(prev, idx, strict=True) if b - a > 1]
+    assert any(dropped_qep), f"seed {SEED}: no QEP error fell on a dropped sample"
 
 
 @cocotb.test()
 async def test_imu_words_latched_with_fresh_and_stale(dut):
     r = rng(8)
-    stream = CountStream(np.full((60, N), 3), 64)
-    cycles = np.sort(r.choice(np.arange(20, 3200), 25, replace=False))
-    cycles = cycles[np.concatenate([[True], np.diff(cycles) > 2])]
-    imu = ImuStream(cycles, r.normal(0, 90, len(cycles)), r.normal(0, 5, len(cycles)),
-                    r.uniform(-180, 180, len(cycles)), np.arange(len(cycles)) + 1000)
-    got = await check(dut, session(10), waves_from(stream), "IMU", 10, imu=imu)
+    timeout = 150
+    header = session(10)
+    waves = waves_from(CountStream(np.full((60, N), 3), 64))
+    t = expected(header, waves, 60 * 64 + 40)["timestamp"].astype(int)
+    # packets one clock before a sample (visible), in a sample's own clock (not yet),
+    # exactly the timeout before a sample (not stale) and one clock more (stale)
+    cycles = sorted({t[1] - 1, t[3], t[5] - timeout, t[8] - timeout - 1,
+                     *r.choice(np.arange(t[9], t[-1]), 6, replace=False).tolist()})
+    cycles = [c for c, d in zip(cycles, [*cycles[1:], 1 << 40], strict=True) if d - c > 2]
+    imu = ImuStream(np.array(cycles), r.normal(0, 90, len(cycles)),
+                    r.normal(0, 5, len(cycles)), r.uniform(-180, 180, len(cycles)),
+                    np.arange(len(cycles)) + 1000)
+    got = await check(dut, header, waves, "IMU", 10, imu=imu, imu_timeout=timeout)
+    stale = (got["status"] & Status.IMU_STALE) != 0
+    have = got["imu_counter"] != 0
     assert np.any(got["imu_fresh"] == 1) and np.any(got["imu_fresh"] == 0)
+    assert np.any(stale & have) and np.any(~stale & have), f"seed {SEED}: no timeout case"
+    assert not stale[5] and stale[8], f"seed {SEED}: timeout boundary"
+
+
+@cocotb.test()
+async def test_sessions_never_mix(dut):
+    # session 1 ends with its records still buffered (the reader stalls); an arm then is
+    # refused; once drained, session 2 starts clean: no records, IMU packet or QEP
+    # flags of session 1
+    tb = TB(dut)
+    await tb.reset()
+    first = session(8)
+    waves1 = waves_from(CountStream(np.full((30, N), 4), 48))
+    waves1[0] = waves1[0].with_illegal(20)
+    imu1 = ImuStream(np.array([100, 400]), np.array([10.0, 11.0]), np.array([1.0, 2.0]),
+                     np.array([30.0, 31.0]), np.array([7, 8]))
+    hold = [True]
+    sink = await tb.start(first, waves1, pause=iter(lambda: hold[0], None), imu=imu1)
+    await tb.play_done()
+    await tb.stop()
+    assert dut.busy.value, f"seed {SEED}: nothing buffered"
+    await RisingEdge(dut.clk)
+    dut.arm.value = 1
+    await RisingEdge(dut.clk)
+    dut.arm.value = 0
+    await ReadOnly()
+    assert not dut.armed.value, f"seed {SEED}: arm accepted while busy"
+    await RisingEdge(dut.clk)
+    hold[0] = False
+    await tb.drain(sink, first)
+    got1 = np.frombuffer(bytes(sink.data), first.record.dtype)
+    compare(got1, expected(first, waves1, tb.n_cycles, imu1), "session 1")
+    second = session(11)
+    waves2 = waves_from(CountStream(rng(9).integers(0, 6, (40, N)), 48))
+    got2 = await tb.session(second, waves2)
+    compare(got2, expected(second, waves2, tb.n_cycles), "session 2")
+    assert int(dut.qep_error_flags.value) == 0
