@@ -20,13 +20,15 @@ Maximum input rate: a channel's level must hold ``F = max(filter_cycles, 1)`` cl
 pass the filter, and two edges must not reach the decoder in the same clock, so edges
 must be at least ``F`` clocks apart on one channel and one clock apart on the two
 channels. A steady encoder (edges evenly spaced, A and B alternating) is therefore
-counted without loss up to one edge every ``F / 2`` clocks, ``2 f_clk / F`` counts/s
-(33 M counts/s at 50 MHz with a 3-clock filter, 50 M with the filter off), whatever
-its phase to the clock; ``bench/count_rate.py`` measures it (docs/BENCHMARKS.md). An
-encoder's quadrature phase error eats into that margin, and reversing at full speed
-makes one pulse half as long: below the filter length that pulse is dropped as a
-glitch together with its counterpart, so one count each way vanishes and the net count
-stays exact.
+counted without loss up to one edge every ``max(F / 2, 1)`` clocks, whatever its phase
+to the clock: 33 M counts/s at 50 MHz with a 3-clock filter, 50 M with the filter off
+(``bench/count_rate.py`` measures it, docs/BENCHMARKS.md). At that limit there is no
+margin: an encoder whose quadrature phase error makes one channel's level last less
+than F clocks loses that pulse (and with it the counts of both its edges), so choose F
+at most twice the shortest edge spacing expected, with margin for the encoder's phase
+error. Reversing at full speed makes one pulse half as long: below the filter length
+that pulse is dropped as a glitch together with its counterpart, so one count each way
+vanishes and the net count stays exact.
 
 Ref: Mesa hostmot2 qcountersf.vhd and the OpenCores quad_decoder (input filter, 4x
      decode, quadrature error flag QERR).
