@@ -213,14 +213,14 @@ async def test_reverse_travel(dut):
     counts = np.concatenate([np.full((15, N), 6), np.full((30, N), -6), np.full((15, N), 5)])
     counts += rng(3).integers(-1, 2, counts.shape)
     got = await check(dut, session(12), waves_from(CountStream(counts, 48)), "reverse", 10)
-    assert np.any(got["status"] & Status.REVERSE)
+    assert np.any(got["status"] & Status.REVERSE), f"seed {SEED}"
 
 
 @cocotb.test()
 async def test_simultaneous_arrivals(dut):
     stream = CountStream(np.full((30, N), 5), 40)
     got = await check(dut, session(10), waves_from(stream), "simultaneous", 10)
-    assert np.all(got["trigger_mask"] == (1 << N) - 1)
+    assert np.all(got["trigger_mask"] == (1 << N) - 1), f"seed {SEED}"
 
 
 @cocotb.test()
@@ -232,8 +232,9 @@ async def test_forward_and_reverse_in_one_clock(dut):
     counts = np.zeros((40, N), int)
     counts[:, 0], counts[:, 1] = 5, -5
     got = await check(dut, session(10), waves_from(CountStream(counts, 40)), "fwd+rev", 10)
-    assert np.all(got["trigger_mask"] == 0b11) and not np.any(got["status"] & Status.REVERSE)
-    assert got["position"][-1] == len(got)
+    assert np.all(got["trigger_mask"] == 0b11) and not np.any(got["status"] & Status.REVERSE), (
+        f"seed {SEED}")
+    assert got["position"][-1] == len(got), f"seed {SEED}"
 
 
 @cocotb.test()
@@ -271,8 +272,8 @@ async def test_illegal_transitions(dut):
                                  replace=False), reverse=True):
             waves[i] = waves[i].with_illegal(int(k))
     got = await check(dut, session(9), waves, "illegal transitions", 5)
-    assert np.any(got["status"] & Status.QEP_ERROR)
-    assert int(dut.qep_error_flags.value) == (1 << N) - 1
+    assert np.any(got["status"] & Status.QEP_ERROR), f"seed {SEED}"
+    assert int(dut.qep_error_flags.value) == (1 << N) - 1, f"seed {SEED}"
     counts = int(dut.qep_error_counts.value)
     width = len(dut.qep_error_counts) // N
     got_counts = [(counts >> (width * i)) & ((1 << width) - 1) for i in range(N)]
@@ -286,7 +287,7 @@ async def test_maximum_edge_rate(dut):
     assert FILTER == 3
     stream = CountStream(np.full((300, N), 2), 3)
     got = await check(dut, session(40), waves_from(stream), "maximum edge rate", 5)
-    assert int(got["long"][-1, 0]) >= 40 * len(got) - 40
+    assert int(got["long"][-1, 0]) >= 40 * len(got) - 40, f"seed {SEED}"
 
 
 @cocotb.test()
@@ -314,7 +315,7 @@ async def test_back_pressure_without_loss(dut):
     pause = (bool(x) for x in itertools.cycle(r.random(997) < 0.4))
     stream = CountStream(r.integers(0, 4, (60, N)), 64)
     got = await check(dut, session(10), waves_from(stream), "back-pressure", 10, pause=pause)
-    assert not np.any(got["status"] & Status.OVERFLOW)
+    assert not np.any(got["status"] & Status.OVERFLOW), f"seed {SEED}"
 
 
 @cocotb.test()
@@ -334,10 +335,10 @@ async def test_overflow_is_counted_and_flagged(dut):
     want = expected(header, waves, tb.n_cycles)
     idx = got["sample_index"].astype(np.int64)
     capacity = 1024 // header.record.size + 1
-    assert len(got) < len(want) and np.all(np.diff(idx) >= 1)
+    assert len(got) < len(want) and np.all(np.diff(idx) >= 1), f"seed {SEED}"
     assert idx[:capacity].tolist() == list(range(capacity)) and idx[capacity] > capacity, (
         f"seed {SEED}: the first drop should come after {capacity} records: {idx[:30]}")
-    assert int(dut.overflow_count.value) == len(want) - len(got)
+    assert int(dut.overflow_count.value) == len(want) - len(got), f"seed {SEED}"
     # each kept record: its own fields, OVERFLOW after a gap, and the QEP errors of the
     # samples dropped since the previous record
     keep = want[idx].copy()
@@ -349,7 +350,7 @@ async def test_overflow_is_counted_and_flagged(dut):
             if qep[a + 1 : b].any():
                 keep["status"][k] |= int(Status.QEP_ERROR)
     compare(got, keep, "overflow")
-    assert np.any(got["status"] & Status.OVERFLOW)
+    assert np.any(got["status"] & Status.OVERFLOW), f"seed {SEED}"
     dropped_qep = [qep[a + 1 : b].any() for a, b in zip(prev, idx, strict=True) if b - a > 1]
     assert any(dropped_qep), f"seed {SEED}: no QEP error fell on a dropped sample"
 
@@ -372,7 +373,7 @@ async def test_imu_words_latched_with_fresh_and_stale(dut):
     got = await check(dut, header, waves, "IMU", 10, imu=imu, imu_timeout=timeout)
     stale = (got["status"] & Status.IMU_STALE) != 0
     have = got["imu_counter"] != 0
-    assert np.any(got["imu_fresh"] == 1) and np.any(got["imu_fresh"] == 0)
+    assert np.any(got["imu_fresh"] == 1) and np.any(got["imu_fresh"] == 0), f"seed {SEED}"
     assert np.any(stale & have) and np.any(~stale & have), f"seed {SEED}: no timeout case"
     assert not stale[5] and stale[8], f"seed {SEED}: timeout boundary"
 
@@ -409,4 +410,4 @@ async def test_sessions_never_mix(dut):
     waves2 = waves_from(CountStream(rng(9).integers(0, 6, (40, N)), 48))
     got2 = await tb.session(second, waves2)
     compare(got2, expected(second, waves2, tb.n_cycles), "session 2")
-    assert int(dut.qep_error_flags.value) == 0
+    assert int(dut.qep_error_flags.value) == 0, f"seed {SEED}"
