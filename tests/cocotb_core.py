@@ -35,11 +35,13 @@ def session(sd: int, enable_mask: int | None = None) -> SessionHeader:
                          0.1365, enable_mask=enable_mask)
 
 
-def waves_from(stream: CountStream, start: int = 4) -> list[QuadratureWaveform]:
+def waves_from(stream: CountStream, start: int = 4, lat: int = LAT) -> list[QuadratureWaveform]:
+    """Encoder waveforms whose counts reach the counters as ``stream``, ``start`` clocks
+    late, through decoders of latency ``lat``."""
     waves = []
     for i in range(stream.n_odometers):
         c, s = stream.edges(i)
-        waves.append(QuadratureWaveform.from_counts(c + start + LAT, s, LAT))
+        waves.append(QuadratureWaveform.from_counts(c + start + lat, s, lat))
     return waves
 
 
@@ -186,6 +188,19 @@ async def test_constant_speed(dut):
 async def test_random_speeds(dut):
     stream = CountStream(rng(1).integers(0, 9, (60, N)), 64)
     await check(dut, session(13), waves_from(stream), "random speeds", 10)
+
+
+@cocotb.test()
+async def test_dense_counts_with_the_filter_off(dut):
+    # up to one count per clock on every odometer, random direction (so reversals and
+    # counts in the triggering clock on all odometers), random enable mask
+    r = rng(10)
+    counts = r.choice([-1, 0, 1], (1500, N), p=[0.2, 0.2, 0.6])
+    mask = int(r.integers(1, 1 << N))
+    stream = CountStream(counts, 1)
+    waves = waves_from(stream, lat=latency(0))
+    got = await check(dut, session(60, enable_mask=mask), waves, "dense", 5, filter_cycles=0)
+    assert not np.any(got["status"] & Status.OVERFLOW), f"seed {SEED}"
 
 
 @cocotb.test()
