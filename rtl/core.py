@@ -43,7 +43,8 @@ class SamplingCore(wiring.Component):
     (configuration); IMU packet inputs; ``records`` (byte stream of packed records);
     ``armed``, ``busy``, ``sample_count``, ``overflow_count``, ``records_written``,
     ``qep_error_flags`` (N sticky), ``qep_error_counts`` (N saturating counters of
-    ``error_width`` bits, odometer i in bits ``i*error_width`` up), both cleared at arm.
+    ``error_width`` bits, odometer i in bits ``i*error_width`` up): the illegal
+    transitions of the session, cleared at arm and frozen after stop.
     """
 
     def __init__(self, n_odometers: int = 3, *, short_width: int = 20, filter_width: int = 8,
@@ -107,6 +108,7 @@ class SamplingCore(wiring.Component):
                 dec.b.eq(self.enc_b[i]),
                 dec.filter_cycles.eq(self.filter_cycles),
                 dec.clear.eq(start),
+                dec.track_errors.eq(self.armed),
                 cnt.count.eq(dec.count),
                 cnt.enable.eq(self.armed),
                 cnt.arm.eq(start),

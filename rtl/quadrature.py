@@ -57,7 +57,9 @@ class QuadratureDecoder(wiring.Component):
     saturating error counter.
 
     Ports: ``a``, ``b`` (asynchronous encoder inputs); ``filter_cycles``; ``clear``
-    (clears ``error_flag`` and ``error_count``); ``count`` (-1, 0 or +1 in this clock);
+    (clears ``error_flag`` and ``error_count``); ``track_errors`` (default 1: errors
+    update the flag and the counter only while it is high; the ``error`` strobe always
+    fires); ``count`` (-1, 0 or +1 in this clock);
     ``error`` (illegal transition in this clock); ``error_flag`` (sticky);
     ``error_count`` (saturating).
     """
@@ -72,6 +74,7 @@ class QuadratureDecoder(wiring.Component):
             "b": In(1),
             "filter_cycles": In(filter_width),
             "clear": In(1),
+            "track_errors": In(1, init=1),
             "count": Out(signed(2)),
             "error": Out(1),
             "error_flag": Out(1),
@@ -111,7 +114,7 @@ class QuadratureDecoder(wiring.Component):
         saturated = self.error_count == (1 << self.error_width) - 1
         with m.If(self.clear):
             m.d.sync += [self.error_flag.eq(0), self.error_count.eq(0)]
-        with m.Elif(self.error):
+        with m.Elif(self.error & self.track_errors):
             m.d.sync += self.error_flag.eq(1)
             with m.If(~saturated):
                 m.d.sync += self.error_count.eq(self.error_count + 1)

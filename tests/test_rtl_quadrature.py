@@ -117,3 +117,25 @@ def test_above_the_maximum_rate_counts_are_lost():
 def test_bad_parameters_are_refused(refused):
     refused(lambda: QuadratureDecoder(filter_width=0),
             "filter_width and error_width must be at least 1")
+
+
+def test_errors_are_tracked_only_while_asked():
+    dut = QuadratureDecoder(error_width=3)
+    flags = []
+
+    async def tb(ctx):
+        ctx.set(dut.filter_cycles, 1)
+        levels = [(0, 0)] * 4 + [(1, 1)] * 4 + [(0, 0)] * 4 + [(1, 1)] * 4 + [(0, 0)] * 6
+        for i, (a, b) in enumerate(levels):
+            ctx.set(dut.track_errors, i < 10)
+            ctx.set(dut.a, a)
+            ctx.set(dut.b, b)
+            await ctx.tick()
+            flags.append((ctx.get(dut.error), ctx.get(dut.error_count)))
+
+    sim = Simulator(dut)
+    sim.add_clock(1e-6)
+    sim.add_testbench(tb)
+    sim.run()
+    assert sum(e for e, _ in flags) == 4  # the strobe always fires
+    assert flags[-1][1] == 1  # only the first, tracked one is counted
