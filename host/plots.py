@@ -55,6 +55,18 @@ def _save(fig: Figure, path: str | Path) -> Path:
     return path
 
 
+def _finish(fig: Figure, ax, path: str | Path, xlabel: str, ylabel: str, title: str,
+            legend_loc: str, title_pad: float | None = None) -> Path:
+    """Label and grid a single-axes figure, add its legend if it has entries, save it."""
+    ax.set_xlabel(xlabel)
+    ax.set_ylabel(ylabel)
+    ax.set_title(title, pad=title_pad)
+    ax.grid(alpha=0.3)
+    if ax.get_legend_handles_labels()[0]:
+        ax.legend(loc=legend_loc, fontsize=8)
+    return _save(fig, path)
+
+
 def envelope(x: np.ndarray, y: np.ndarray, buckets: int = MAX_BUCKETS
              ) -> tuple[np.ndarray, np.ndarray]:
     """``(x, y)`` reduced to the minimum and maximum of ``y`` in each of ``buckets``
@@ -90,12 +102,8 @@ def plot_long_counters(result: AnalysisResult, path: str | Path) -> Path:
         ax.axhline(d.errors.truth_total_m, color="grey", lw=0.6, ls=":",
                    label=f"truth: {d.errors.truth_total_m:.2f} m")
     _lap_lines(ax, result)
-    ax.set_xlabel("CntS = samples x Sd (m)")
-    ax.set_ylabel("long counter CntL (m)")
-    ax.set_title("Long counters against distance sampling (all laps)")
-    ax.grid(alpha=0.3)
-    ax.legend(loc="upper left", fontsize=8)
-    return _save(fig, path)
+    return _finish(fig, ax, path, "CntS = samples x Sd (m)", "long counter CntL (m)",
+                   "Long counters against distance sampling (all laps)", "upper left")
 
 
 def _lap_lines(ax, result: AnalysisResult) -> None:
@@ -202,13 +210,8 @@ def plot_bends(result: AnalysisResult, path: str | Path) -> Path:
         ax.plot([b.centre_m for b in result.bends], [b.mean_curvature for b in result.bends],
                 "v", color="tab:green", ms=5, label="bend: mean K")
     _lap_lines(ax, result)
-    ax.set_xlabel("CntS (m)")
-    ax.set_ylabel("K (1/m)")
-    ax.set_title(f"Detected bends: {len(result.bends)}", pad=12)
-    ax.grid(alpha=0.3)
-    if ax.get_legend_handles_labels()[0]:
-        ax.legend(loc="upper right", fontsize=8)
-    return _save(fig, path)
+    return _finish(fig, ax, path, "CntS (m)", "K (1/m)", f"Detected bends: {len(result.bends)}",
+                   "upper right", title_pad=12)
 
 
 def plot_distance_errors(result: AnalysisResult, path: str | Path) -> Path:
@@ -225,12 +228,8 @@ def plot_distance_errors(result: AnalysisResult, path: str | Path) -> Path:
     ax.plot(*envelope(d.truth_m, d.errors.cnts_error_m), "k", lw=1.4,
             label=f"CntS ({d.errors.cnts_error_pct:+.2f} %)")
     ax.axhline(0.0, color="grey", lw=0.6)
-    ax.set_xlabel("true centreline distance (m)")
-    ax.set_ylabel("measured - true (m)")
-    ax.set_title("Distance errors against the truth")
-    ax.grid(alpha=0.3)
-    ax.legend(loc="lower left", fontsize=8)
-    return _save(fig, path)
+    return _finish(fig, ax, path, "true centreline distance (m)", "measured - true (m)",
+                   "Distance errors against the truth", "lower left")
 
 
 def plot_all(result: AnalysisResult, out_dir: str | Path,
