@@ -51,11 +51,11 @@ def main(argv: list[str] | None = None) -> int:
         return 1
     text, _ = core_verilog(args.odometers)
     shutil.rmtree(COLD_BUILD, ignore_errors=True)
-    hdl.BUILD = COLD_BUILD  # cold builds, apart from the test suite's cache
     built = {}
     for sim in sims:
         t = time.perf_counter()
-        built[sim] = hdl.build(sim, text, "odoscope_core", f"core{args.odometers}")
+        built[sim] = hdl.build(sim, text, "odoscope_core", f"core{args.odometers}",
+                               root=COLD_BUILD)  # cold, apart from the test suite's cache
         built[sim] += (time.perf_counter() - t,)
     best: dict[str, tuple[float, float]] = {}
     env = {"N_ODOMETERS": str(args.odometers), "SEED": "1"}

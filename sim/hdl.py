@@ -79,8 +79,9 @@ def _icarus_dump_module(build_dir: Path, top: str) -> Path:
     return path
 
 
-def build(sim: str, verilog_text: str, top: str, name: str):
-    """Build ``verilog_text`` for ``sim``; returns (runner, build folder)."""
+def build(sim: str, verilog_text: str, top: str, name: str, root: Path | None = None):
+    """Build ``verilog_text`` for ``sim`` in a folder under ``root`` (default
+    build/sim/); returns (runner, build folder)."""
     from cocotb_tools.runner import get_runner
 
     if sim == "verilator":
@@ -88,7 +89,7 @@ def build(sim: str, verilog_text: str, top: str, name: str):
     waves = waves_enabled()
     args = ["-Wall", "-O1"] if sim == "verilator" else list(ICARUS_ARGS)
     key = hashlib.sha256(repr((sim, verilog_text, top, waves, args)).encode()).hexdigest()[:10]
-    build_dir = BUILD / f"{name}-{sim}-{key}"
+    build_dir = (BUILD if root is None else Path(root)) / f"{name}-{sim}-{key}"
     build_dir.mkdir(parents=True, exist_ok=True)
     runner = get_runner(sim)
     design = build_dir / f"{top}.v"
