@@ -22,11 +22,12 @@ def f32_bits(x: float) -> int:
 def simulate(events, n_cycles, ready=lambda t: True, buffer_records=16, imu_timeout=5):
     """``events[t]``: dict of inputs for clock t (``sample``, ``reverse``, ``mask``,
     ``long`` (list), ``qep``, ``imu`` (roll, pitch, yaw, counter), ``arm``); returns the
-    records received and the builder's counters at the end."""
+    records received and the builder's counters at the end, with ``busy`` and ``valid``
+    per clock."""
     record_bytes = record_layout(N).size
     dut = RecordBuilder(N, buffer_bytes=buffer_records * record_bytes + 4 * (record_bytes // 8))
     out = bytearray()
-    final = {}
+    final = {"busy": [], "valid": []}
 
     async def tb(ctx):
         ctx.set(dut.imu_timeout, imu_timeout)
@@ -50,6 +51,8 @@ def simulate(events, n_cycles, ready=lambda t: True, buffer_records=16, imu_time
             ctx.set(dut.records.ready, r)
             if r and ctx.get(dut.records.valid):
                 out.append(ctx.get(dut.records.payload))
+            final["busy"].append(ctx.get(dut.busy))
+            final["valid"].append(ctx.get(dut.records.valid))
             await ctx.tick()
         for name in ("sample_count", "overflow_count", "records_written"):
             final[name] = ctx.get(getattr(dut, name))
@@ -77,7 +80,8 @@ def test_fields_are_those_of_the_sample_clock():
     assert rec["long"].tolist() == [[16, 12, 15], [3, -16, 9], [20, 30, 40]]
     assert rec["status"].tolist() == [STALE, STALE | int(Status.REVERSE), STALE]
     assert rec["reserved"].tolist() == [0, 0, 0]
-    assert final == {"sample_count": 3, "overflow_count": 0, "records_written": 3}
+    counters = {k: final[k] for k in ("sample_count", "overflow_count", "records_written")}
+    assert counters == {"sample_count": 3, "overflow_count": 0, "records_written": 3}
 
 
 def test_arm_restarts_index_timestamp_and_position_and_ignores_its_own_sample():
@@ -192,24 +196,9 @@ def test_arm_forgets_the_previous_sessions_imu_packet():
 
 
 def test_busy_while_a_record_is_on_its_way_out():
-    dut = RecordBuilder(N)
-    trace = []
-
-    async def tb(ctx):
-        ctx.set(dut.imu_timeout, 5)
-        for t in range(200):
-            ctx.set(dut.arm, t == 0)
-            ctx.set(dut.sample, t == 10)
-            ctx.set(dut.records.ready, t >= 50)
-            trace.append((ctx.get(dut.busy), ctx.get(dut.records.valid)))
-            await ctx.tick()
-
-    sim = Simulator(dut)
-    sim.add_clock(1e-6)
-    sim.add_testbench(tb)
-    sim.run()
-    busy = [b for b, _ in trace]
-    last_byte = max(t for t, (_, v) in enumerate(trace) if v)
+    _, final = simulate({0: {"arm": 1}, 10: sample()}, 200, ready=lambda t: t >= 50)
+    busy = final["busy"]
+    last_byte = max(t for t, v in enumerate(final["valid"]) if v)
     assert not any(busy[:11]) and all(busy[11 : last_byte + 1])
     assert not any(busy[last_byte + 1 :])
     assert last_byte == 50 + record_layout(N).size - 1
