@@ -33,20 +33,33 @@ import numpy as np
 __all__ = [
     "DATA_MAGIC",
     "DATA_PAGE_HEADER",
+    "ECC_BYTES",
+    "ECC_M",
+    "ECC_OFFSET",
+    "ECC_PRIM_POLY",
+    "ECC_SECTORS",
+    "ECC_SECTOR_SIZE",
+    "ECC_T",
     "FORMAT_VERSION",
+    "IMU_SAMPLE",
     "MAX_ODOMETERS",
+    "MT29F4G08ABADA",
     "PAGES_PER_BLOCK",
     "PAGE_DATA_SIZE",
     "PAGE_SIZE",
     "PAGE_SPARE_SIZE",
+    "SESSION_END",
+    "SESSION_END_MAGIC",
     "SESSION_HEADER",
     "SESSION_MAGIC",
     "SPARE_LAYOUT",
     "DecodeReport",
+    "EndFlag",
     "Field",
     "FormatError",
     "Image",
     "Layout",
+    "NandGeometry",
     "PageProblem",
     "SessionHeader",
     "Status",
@@ -256,18 +269,122 @@ DATA_PAGE_HEADER = Layout(
     ),
 )
 
+# Ref: Linux lib/bch.c (binary BCH codes, encode_bch); MT29F4G08ABADA datasheet (4-bit
+#      ECC per 528 bytes required: t = 8 per 512 bytes exceeds it).
+#: ECC of the main area: BCH over GF(2^ECC_M) with primitive polynomial ECC_PRIM_POLY,
+#: correcting ECC_T bits per ECC_SECTOR_SIZE-byte sector, ECC_BYTES parity bytes per
+#: sector, in the Linux kernel's ``encode_bch`` convention (data bit 7 first).
+ECC_SECTOR_SIZE = 512
+ECC_SECTORS = PAGE_DATA_SIZE // ECC_SECTOR_SIZE
+ECC_M = 13
+ECC_T = 8
+ECC_PRIM_POLY = 0x201B
+ECC_BYTES = 13
+#: Spare-area offset of sector 0's parity; sector k's is at ``ECC_OFFSET + ECC_BYTES * k``.
+ECC_OFFSET = 2
+
 #: The spare area of every page. The bad-block marker must stay FFh on good blocks.
 SPARE_LAYOUT = Layout(
     "spare area",
     (
         Field("bad_block_marker", "u16", doc="FFFFh on a good block (factory marks are not "
-              "FFh at column 2048 of page 0 or 1)"),
-        Field("ecc", "u8", PAGE_SPARE_SIZE - 2, doc="reserved for BCH parity of the main "
-              "area; FFh until the NAND subsystem fills it"),
+              "FFh at column 2048 of page 0 or 1; the logger marks a block bad by writing "
+              "00h at column 2048 of its page 0)"),
+        Field("ecc", "u8", ECC_SECTORS * ECC_BYTES, doc=f"BCH parity, {ECC_BYTES} bytes per "
+              f"{ECC_SECTOR_SIZE}-byte sector of the main area, sector 0 first "
+              f"(GF(2^{ECC_M}), t = {ECC_T})"),
+        Field("reserved", "u8", PAGE_SPARE_SIZE - 2 - ECC_SECTORS * ECC_BYTES, doc="FFh"),
     ),
 )
 
 PAGE_FLAG_LAST = 1 << 0
+
+#: The session-end page, written after the session's last data page at stop: the
+#: session's final counters. A session cut by power loss has none.
+SESSION_END = Layout(
+    "session end",
+    (
+        Field("magic", "u32", doc="'ODOE' (0x454F444F)"),
+        Field("format_version", "u16", doc=f"{FORMAT_VERSION}"),
+        Field("header_size", "u16", doc="bytes of this layout"),
+        Field("session_id", "u32", doc="as in the session header"),
+        Field("data_pages", "u32", doc="data pages written in the session (the next "
+              "page_seq)"),
+        Field("samples", "u32", doc="sampling events of the session (kept and dropped)"),
+        Field("records_written", "u32", doc="records written to data pages"),
+        Field("overflow_count", "u32", doc="samples dropped because the record buffer "
+              "was full"),
+        Field("lost_records", "u32", doc="records dropped because the flash was full"),
+        Field("end_flags", "u16", doc="EndFlag bits (FLASH_FULL, ...)"),
+        Field("n_odometers", "u8", doc="odometers of the session"),
+        Field("reserved0", "u8", doc="0"),
+        Field("qep_error_counts", "u16", MAX_ODOMETERS, doc="illegal transitions per "
+              "odometer during the session (saturating)"),
+        Field("program_failures", "u16", doc="page programs that failed in the session "
+              "(each block marked bad, the page written again)"),
+        Field("erase_failures", "u16", doc="block erases that failed in the session"),
+        Field("bad_blocks", "u16", doc="blocks marked bad in the whole flash at stop"),
+        Field("reserved1", "u16", doc="0"),
+    ),
+)
+SESSION_END_MAGIC = int.from_bytes(b"ODOE", "little")
+
+
+class EndFlag(enum.IntFlag):
+    """Bits of the session-end page's ``end_flags``."""
+
+    FLASH_FULL = 1 << 0  # logging stopped because no good block was left
+    IMU_SEEN = 1 << 1  # at least one valid IMU packet arrived during the session
+
+
+#: The latest IMU sample as the gateware holds and records it (raw float32 bits).
+IMU_SAMPLE = Layout(
+    "IMU sample",
+    (
+        Field("roll", "f32", doc="MTi-30 roll, degrees"),
+        Field("pitch", "f32", doc="MTi-30 pitch, degrees"),
+        Field("yaw", "f32", doc="MTi-30 yaw, degrees"),
+        Field("counter", "u16", doc="MTi PacketCounter"),
+    ),
+)
+
+
+@dataclass(frozen=True)
+class NandGeometry:
+    """Geometry of the NAND the logger writes (default: MT29F4G08ABADA, 4 Gbit SLC).
+
+    The gateware reads the real values from the chip's ONFI parameter page; the format
+    of a page (main area, spare layout, ECC sectors) is fixed at :data:`PAGE_DATA_SIZE`
+    + :data:`PAGE_SPARE_SIZE`, so the page size of the chip must match.
+    """
+
+    page_size: int = PAGE_DATA_SIZE
+    spare_size: int = PAGE_SPARE_SIZE
+    pages_per_block: int = PAGES_PER_BLOCK
+    blocks: int = 4096
+
+    def __post_init__(self) -> None:
+        for name in ("page_size", "spare_size", "pages_per_block", "blocks"):
+            value = getattr(self, name)
+            if not isinstance(value, int) or value < 1:
+                raise ValueError(f"{name} must be a positive integer, not {value!r}")
+
+    @property
+    def raw_page_size(self) -> int:
+        """Bytes of a page with its spare area."""
+        return self.page_size + self.spare_size
+
+    @property
+    def pages(self) -> int:
+        return self.pages_per_block * self.blocks
+
+    @property
+    def raw_size(self) -> int:
+        """Bytes of a raw dump of the whole chip (every page with its spare)."""
+        return self.pages * self.raw_page_size
+
+
+MT29F4G08ABADA = NandGeometry()
 
 
 def records_per_page(record_size: int) -> int:
