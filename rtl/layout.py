@@ -13,7 +13,7 @@ from amaranth.lib import data
 
 from odoscope.host import format as fmt
 
-__all__ = ["record_struct", "struct_from"]
+__all__ = ["RECORD_BEAT", "imu_struct", "record_struct", "session_header_struct", "struct_from"]
 
 
 def _shape(f: fmt.Field):
@@ -33,3 +33,20 @@ def struct_from(layout: fmt.Layout) -> data.StructLayout:
 def record_struct(n_odometers: int) -> data.StructLayout:
     """The record of ``n_odometers`` odometers (``fmt.record_layout``) as a StructLayout."""
     return struct_from(fmt.record_layout(n_odometers))
+
+
+def session_header_struct() -> data.StructLayout:
+    """The session header page's fields (``fmt.SESSION_HEADER``) as a StructLayout."""
+    return struct_from(fmt.SESSION_HEADER)
+
+
+def imu_struct() -> data.StructLayout:
+    """The latest IMU sample (``fmt.IMU_SAMPLE``) as a StructLayout."""
+    return struct_from(fmt.IMU_SAMPLE)
+
+
+#: One beat of the record byte stream from the sampling core to the page writer:
+#: ``data`` is a record byte (least significant first) and ``last`` marks the last byte
+#: of a record; a beat with ``end`` set carries no record byte and marks the end of the
+#: session (sent after stop, once every record of the session has gone out).
+RECORD_BEAT = data.StructLayout({"data": unsigned(8), "last": unsigned(1), "end": unsigned(1)})
