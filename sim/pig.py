@@ -54,9 +54,13 @@ from pathlib import Path
 
 import numpy as np
 
+from odoscope.host.analysis import curvature_profile
+from odoscope.host.bends import BendParams, detect_bends
+from odoscope.host.distance import distances, truth_at
 from odoscope.host.format import SessionHeader
 from odoscope.host.truth import Feature, Truth
 
+from . import golden
 from . import slip as slip_mod
 from .imu import MTI30_NOISE_DEG, simulate_imu
 from .pipeline import Pipeline, load_pipeline
@@ -70,7 +74,6 @@ __all__ = [
     "SimRun",
     "paper_figures",
     "simulate_run",
-    "trigger_reference",
 ]
 
 #: 1024 pulses/rev x 4 (quadrature) / 51.2 mm circumference.
@@ -303,90 +306,18 @@ def simulate_run(
 # ----------------------------------------------------------------------- calibration aids
 
 
-def trigger_reference(header: SessionHeader, counts: CountStream
-                      ) -> tuple[np.ndarray, np.ndarray]:
-    """A plain reading of the paper's trigger rule on a forward-only count stream, for
-    calibration: ``(cycles (M,), long (M, N))`` of every sample.
-
-    Counts are placed in cycles by the stream's DDA rule; a sample is taken in the first
-    cycle in which an odometer has Sd counts since the previous sample's cycle; counts
-    of that cycle belong to the interval that ends there. Reverse counts and the enable
-    mask are not handled (use :mod:`odoscope.sim.golden` for the exact DAQ).
-    """
-    c = counts.counts.astype(np.int64)
-    if np.any(c < 0):
-        raise ValueError("trigger_reference handles forward-only streams")
-    p = counts.period_cycles
-    sd = header.sampling_distance
-    n = c.shape[1]
-    cum = np.cumsum(c, axis=0)
-    cum_list = [cum[:, i] for i in range(n)]
-    total = cum[-1]
-
-    def level(i: int, t: int) -> int:
-        j = (t - 1) // p
-        if j >= len(c):
-            return int(total[i])
-        before = int(cum_list[i][j - 1]) if j > 0 else 0
-        return before + (t - j * p) * int(c[j, i]) // p
-
-    def reach(i: int, m: int) -> int:
-        """Cycle of odometer i's m-th count (m >= 1), or a huge number."""
-        if m > total[i]:
-            return 1 << 62
-        j = int(np.searchsorted(cum_list[i], m, side="left"))
-        before = int(cum_list[i][j - 1]) if j > 0 else 0
-        k, nn = m - before, int(c[j, i])
-        return j * p + (k * p + nn - 1) // nn
-
-    cycles, longs = [], []
-    base = [0] * n
-    while True:
-        t = min(reach(i, base[i] + sd) for i in range(n))
-        if t >= 1 << 62:
-            break
-        base = [level(i, t) for i in range(n)]
-        cycles.append(t)
-        longs.append(base)
-    return np.array(cycles, np.int64), np.array(longs, np.int64).reshape(-1, n)
-
-
-def _curvature(d: np.ndarray, r: float, theta: np.ndarray) -> np.ndarray:
-    """K per row of displacements: eq. 16 for 3 equally spaced odometers, otherwise the
-    least-squares fit of ``d_i = s0 - u cos(theta_i) - v sin(theta_i)``."""
-    if d.shape[1] == 3:
-        a, b, c = d[:, 0], d[:, 1], d[:, 2]
-        q = np.maximum(a * a + b * b + c * c - a * b - a * c - b * c, 0.0)
-        with np.errstate(divide="ignore", invalid="ignore"):
-            k = 2.0 / (r * (a + b + c)) * np.sqrt(q)
-        return np.where(a + b + c > 0, k, 0.0)
-    m = np.column_stack([np.ones_like(theta), -np.cos(theta), -np.sin(theta)])
-    s0, u, v = np.linalg.pinv(m) @ d.T
-    with np.errstate(divide="ignore", invalid="ignore"):
-        return np.where(s0 > 0, np.hypot(u, v) / (r * s0), 0.0)
-
-
-def _running_median(x: np.ndarray, w: int) -> np.ndarray:
-    """Centred running median over ``w`` samples, the window shrinking at the ends."""
-    h = w // 2
-    if h == 0 or len(x) == 0:
-        return np.asarray(x, np.float64).copy()
-    pad = np.concatenate([np.full(h, np.nan), x, np.full(h, np.nan)])
-    view = np.lib.stride_tricks.sliding_window_view(pad, w)
-    out = np.median(view, axis=1)
-    edge = np.isnan(out)
-    out[edge] = np.nanmedian(view[edge], axis=1)
-    return out
-
-
 def paper_figures(run: SimRun, records: np.ndarray | None = None, *,
                   median_window: int = 15, threshold: float = 1.0,
                   min_length_m: float = 0.10, merge_gap_m: float = 0.10) -> dict:
     """The figures the paper preset is calibrated on, for a run.
 
-    ``records`` (golden-model records with ``timestamp``, ``position`` and ``long``) are
-    used when given, else :func:`trigger_reference`. K per sample is eq. 16 (N = 3) on
-    the long-counter increments. Returns a dict with:
+    ``records`` are the DAQ's records of the run (default: :func:`odoscope.sim.golden.run`
+    on its streams). Everything is computed with the host analysis: distances by
+    :func:`odoscope.host.distance.distances`; K per sample, its 20-sample moving average
+    and its running median over ``median_window`` samples (every sample kept: no
+    ``max_kr`` rejection) by :func:`odoscope.host.analysis.curvature_profile`; bend runs
+    by :func:`odoscope.host.bends.detect_bends` (without the IMU check). Returns a dict
+    with:
 
     - distance errors in percent of the true centreline distance:
       ``best_long_error_pct`` (the largest long counter), ``long_error_pct`` (each),
@@ -398,35 +329,29 @@ def paper_figures(run: SimRun, records: np.ndarray | None = None, *,
       largest K within 5 cm of the opening;
     - the paper's 20-sample moving average: ``elbow_ma20_peak_median``,
       ``branch_ma20_peak_median`` (medians of per-pass peaks), ``straight_ma20_p50``;
-    - the running median of K over ``median_window`` samples: on straights
-      (``straight_median_p50`` / ``_p99`` / ``_max``; samples at least 0.15 m from an
-      elbow and half a window from the run's ends) and in elbows
-      (``elbow_median_min``: the smallest per-elbow maximum);
-    - a bend count by the detector rule (running median > ``threshold`` for at least
-      ``min_length_m`` of CntS, runs merged across ``merge_gap_m``): ``bends_found``
-      (elbows hit), ``bends_missed``, ``false_bends`` (runs that touch no elbow).
+    - the running median of K: on straights (``straight_median_p50`` / ``_p99`` /
+      ``_max``; samples at least 0.15 m from an elbow and half a window from the run's
+      ends) and in elbows (``elbow_median_min``: the smallest per-elbow maximum);
+    - a bend count (runs of the running median above ``threshold`` for at least
+      ``min_length_m`` of CntS, merged across ``merge_gap_m``), each run matched to the
+      elbows it overlaps within 5 cm on the truth: ``bends_found`` (elbows hit),
+      ``bends_missed``, ``false_bends`` (runs that touch no elbow).
     """
     h = run.header
-    cpm = np.asarray(h.counts_per_m)
     if records is None:
-        cycles, long = trigger_reference(h, run.counts)
-        position = np.arange(1, len(cycles) + 1)
-    else:
-        cycles = records["timestamp"].astype(np.int64)
-        long = records["long"].astype(np.int64)
-        position = records["position"].astype(np.int64)
+        records = golden.run(h, run.counts, run.imu)
     truth = run.truth
-    true_total = truth.total_distance_m
-    sd_m = h.sampling_distance / float(np.mean(cpm))
-    long_m = long[-1] / cpm
-    cnts = float(position[-1]) * sd_m
-    d = np.diff(long, axis=0, prepend=np.zeros((1, long.shape[1]), np.int64)) / cpm
-    k = _curvature(d, h.odometer_radius_m, np.radians(h.angle_deg))
-    t = cycles / h.clock_hz
-    s_true = np.interp(t, np.concatenate([[0.0], truth.time_s]),
-                       np.concatenate([[0.0], truth.distance_m]))
+    dist = distances(h, records, truth)
+    errors = dist.errors
+    params = BendParams(median_window=median_window, threshold=threshold,
+                        min_length_m=min_length_m, merge_gap_m=merge_gap_m,
+                        min_turn_deg=0.0, max_kr=None)
+    prof = curvature_profile(h, dist, records["imu_roll"], smooth_window=20,
+                             bend_params=params)
+    k, kmed, ma = prof.k, prof.k_median, prof.k_smooth
+    # true centreline distance from the run start (the elbows' frame)
+    s_true = truth_at(truth, dist.time_s, truth.distance_m)
     s_prev = np.concatenate([[0.0], s_true[:-1]])
-    kmed = _running_median(k, median_window)
     elbows = [f for f in truth.features if f.kind == "elbow"]
     e_start = np.array([f.start_m for f in elbows])
     e_end = np.array([f.end_m for f in elbows])
@@ -445,7 +370,6 @@ def paper_figures(run: SimRun, records: np.ndarray | None = None, *,
     edge = np.zeros(len(kmed), bool)
     edge[: median_window // 2] = edge[len(kmed) - median_window // 2:] = True
     straight = kmed[~near & ~edge]
-    ma = np.convolve(k, np.ones(20) / 20, mode="same")
     branch_peaks, branch_ma = [], []
     branch_cause = run.events.causes.index("branch")
     b_ev = run.events.start_m[run.events.cause == branch_cause]
@@ -460,36 +384,24 @@ def paper_figures(run: SimRun, records: np.ndarray | None = None, *,
                 branch_ma.append(float(ma[sel].max()))
     elbow_ma = [float(ma[(s_true > a) & (s_prev < b)].max()) for a, b in
                 zip(e_start, e_end, strict=True) if np.any((s_true > a) & (s_prev < b))]
-    # detector rule on CntS positions
-    cnts_pos = position * sd_m
-    above = kmed > threshold
-    edges = np.diff(np.concatenate([[0], above.astype(np.int8), [0]]))
-    first, end = np.nonzero(edges == 1)[0], np.nonzero(edges == -1)[0]
-    runs: list[list[int]] = []
-    for a, b in zip(first, end, strict=True):
-        if runs and cnts_pos[a] - cnts_pos[runs[-1][1] - 1] <= merge_gap_m + sd_m:
-            runs[-1][1] = b
-        else:
-            runs.append([a, b])
+    bends = detect_bends(dist.cnts_m, k, true_m=s_true, k_median=kmed, params=params)
     hit = np.zeros(len(elbows), bool)
     false_bends = 0
-    for a, b in runs:
-        if cnts_pos[b - 1] - cnts_pos[a] + sd_m < min_length_m:
-            continue
-        lo, hi = s_prev[a], s_true[b - 1]
-        over = (lo < e_end + 0.05) & (hi > e_start - 0.05)
+    for bend in bends:
+        over = (bend.true_start_m < e_end + 0.05) & (bend.true_end_m > e_start - 0.05)
         if over.any():
             hit |= over
         else:
             false_bends += 1
+    long_m = dist.cntl_total_m
     return {
-        "true_distance_m": true_total,
-        "samples": len(cycles),
-        "cnts_m": cnts,
-        "cnts_error_pct": 100 * (cnts - true_total) / true_total,
+        "true_distance_m": errors.truth_total_m,
+        "samples": dist.n_samples,
+        "cnts_m": dist.cnts_total_m,
+        "cnts_error_pct": errors.cnts_error_pct,
         "long_m": [float(x) for x in long_m],
-        "long_error_pct": [float(100 * (x - true_total) / true_total) for x in long_m],
-        "best_long_error_pct": float(100 * (long_m.max() - true_total) / true_total),
+        "long_error_pct": [float(x) for x in errors.cntl_error_pct],
+        "best_long_error_pct": errors.best_cntl_error_pct,
         "elbows": len(elbows),
         "elbow_peak_min": float(min(peaks)) if peaks else float("nan"),
         "elbow_peak_max": float(max(peaks)) if peaks else float("nan"),
@@ -522,22 +434,16 @@ def _main() -> None:  # pragma: no cover - a report for docs/simulator.md
     ap.add_argument("--seed", type=int, default=1)
     ap.add_argument("--slip", default="paper")
     ap.add_argument("--odometers", type=int, default=3)
-    ap.add_argument("--reference", action="store_true",
-                    help="use trigger_reference instead of odoscope.sim.golden")
     a = ap.parse_args()
     t0 = time.perf_counter()
     run = simulate_run("paper-test-circuit", laps=a.laps, slip=a.slip, seed=a.seed,
                        n_odometers=a.odometers)
     t1 = time.perf_counter()
-    records = None
-    if not a.reference:
-        from . import golden
-
-        records = golden.run(run.header, run.counts, run.imu)
+    records = golden.run(run.header, run.counts, run.imu)
     t2 = time.perf_counter()
     fig = paper_figures(run, records)
     fig.update(simulate_s=round(t1 - t0, 2), daq_s=round(t2 - t1, 2),
-               steps=len(run.counts.counts), daq="reference" if a.reference else "golden")
+               steps=len(run.counts.counts))
     print(json.dumps(fig, indent=1))
 
 

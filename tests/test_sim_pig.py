@@ -10,16 +10,13 @@ import time
 import numpy as np
 import pytest
 
+from odoscope.host.format import SessionHeader
+from odoscope.sim import golden
 from odoscope.sim import slip as slip_mod
 from odoscope.sim.imu import PACKET_BYTES, wrap_deg
-from odoscope.sim.pig import (
-    COUNTS_PER_M,
-    SimRun,
-    paper_figures,
-    simulate_run,
-    trigger_reference,
-)
+from odoscope.sim.pig import COUNTS_PER_M, SimRun, paper_figures, simulate_run
 from odoscope.sim.pipeline import Pipeline, Section, paper_test_circuit
+from odoscope.sim.streams import CountStream
 
 R = 0.381
 r = 0.1365
@@ -42,13 +39,35 @@ def ten_laps(paper) -> tuple[SimRun, float]:
     return run, time.perf_counter() - t0
 
 
-def _daq(run: SimRun) -> np.ndarray | None:
-    """Golden-model records when the golden model is there, else None (reference)."""
-    try:
-        from odoscope.sim import golden
-    except ImportError:  # pragma: no cover
-        return None
+def _daq(run: SimRun) -> np.ndarray:
+    """The DAQ's records of a run (golden model)."""
     return golden.run(run.header, run.counts, run.imu)
+
+
+def _naive_trigger(header: SessionHeader, counts: CountStream
+                   ) -> tuple[np.ndarray, np.ndarray]:
+    """The paper's trigger rule read plainly, for forward-only streams: ``(cycles (M,),
+    long (M, N))`` of every sample. A sample is taken in the first cycle in which an
+    enabled odometer has Sd counts since the previous sample's cycle; every count up to
+    and including that cycle is in the interval that ends there. The cycle of each count
+    is the stream's own (:meth:`CountStream.edges`)."""
+    assert np.all(counts.counts >= 0), "forward-only streams"
+    sd = header.sampling_distance
+    n = counts.n_odometers
+    edges = [counts.edges(i)[0] for i in range(n)]  # cycle of each count, ascending
+    enabled = [i for i in range(n) if header.enable_mask >> i & 1]
+    cycles, longs = [], []
+    base = [0] * n
+    while True:
+        due = [int(edges[i][base[i] + sd - 1]) for i in enabled
+               if base[i] + sd <= len(edges[i])]
+        if not due:
+            break
+        t = min(due)
+        base = [int(np.searchsorted(e, t, side="right")) for e in edges]
+        cycles.append(t)
+        longs.append(base)
+    return np.array(cycles, np.int64), np.array(longs, np.int64).reshape(-1, n)
 
 
 def _elbow(angle_deg: float = 90.0, direction_deg: float = 0.0) -> Pipeline:
@@ -230,20 +249,16 @@ def test_no_slip_counts_equal_truth_to_one_count(paper):
     assert np.max(np.abs(level / COUNTS_PER_M - t.wheel_distance_m)) <= 1 / COUNTS_PER_M
     # the long counters of the DAQ hold the wheel paths (to one count, at each sample)
     records = _daq(run)
-    cycles, long = ((records["timestamp"], records["long"]) if records is not None
-                    else trigger_reference(run.header, run.counts))
-    step = (np.asarray(cycles) - 1) // run.counts.period_cycles
+    cycles, long = records["timestamp"].astype(np.int64), records["long"].astype(np.int64)
+    step = (cycles - 1) // run.counts.period_cycles
     before = np.vstack([np.zeros((1, 3), np.int64), level])[step]
     assert np.all((before <= long) & (long <= level[step]))
-    assert np.array_equal(np.asarray(long)[-1] // 100, level[step[-1]] // 100)
+    assert np.array_equal(long[-1] // 100, level[step[-1]] // 100)
 
 
 def test_no_slip_cnts_is_the_leading_wheel_path(paper):
     run = simulate_run(paper, laps=3, slip="none", seed=2)
-    records = _daq(run)
-    n = len(records) if records is not None else len(trigger_reference(run.header,
-                                                                       run.counts)[0])
-    cnts = n * 0.01
+    cnts = len(_daq(run)) * 0.01
     lead = np.diff(run.truth.wheel_distance_m, axis=0, prepend=0).max(axis=1).sum()
     # the outer wheel triggers in the bends (+3 % on this circuit); out-of-phase encoders
     # add at most one count per sample
@@ -255,10 +270,7 @@ def test_no_slip_cnts_is_the_leading_wheel_path(paper):
 def test_no_slip_on_a_straight_cnts_is_the_distance_to_one_sample():
     line = Pipeline("line", (Section("straight", length_m=12.0),))
     run = simulate_run(line, slip="none", seed=4)
-    records = _daq(run)
-    n = len(records) if records is not None else len(trigger_reference(run.header,
-                                                                       run.counts)[0])
-    assert abs(n - 1200) <= 1
+    assert abs(len(_daq(run)) - 1200) <= 1
     assert np.all(np.cumsum(run.counts.counts, axis=0)[-1] == 12 * 80000)
 
 
@@ -308,11 +320,10 @@ def test_paper_preset_reproduces_the_ten_lap_figures(ten_laps):
     assert fig["bends_found"] == 80 and fig["false_bends"] == 0
 
 
-def test_reference_trigger_agrees_with_golden_model(one_lap):
+def test_naive_trigger_agrees_with_golden_model_on_a_simulated_lap(one_lap):
     records = _daq(one_lap)
-    if records is None:  # pragma: no cover
-        pytest.skip("odoscope.sim.golden is not there")
-    cycles, long = trigger_reference(one_lap.header, one_lap.counts)
+    cycles, long = _naive_trigger(one_lap.header, one_lap.counts)
+    assert len(cycles) > 2000
     assert np.array_equal(cycles, records["timestamp"])
     assert np.array_equal(long, records["long"])
 
