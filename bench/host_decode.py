@@ -23,6 +23,7 @@ from pathlib import Path
 import numpy as np
 
 from odoscope.host import format as fmt
+from odoscope.host import image, reader
 from odoscope.host.curvature import curvature
 
 BUILD = Path("build/bench")
@@ -40,7 +41,7 @@ def make_image(path: Path, km: float, n_odometers: int) -> int:
     chunk = rpp * 8192
     rng = np.random.default_rng(0)
     with open(path, "wb") as f:
-        f.write(fmt.build_header_page(h).tobytes())
+        f.write(image.build_header_page(h).tobytes())
         for start in range(0, n_records, chunk):
             count = min(chunk, n_records - start)
             rec = np.zeros(count, h.record.dtype)
@@ -49,8 +50,8 @@ def make_image(path: Path, km: float, n_odometers: int) -> int:
             rec["position"] = idx + 1
             rec["timestamp"] = idx * 1_000_000
             rec["long"] = (idx[:, None] + 1) * 800 - rng.integers(0, 50, (count, n_odometers))
-            pages = fmt.pack_data_pages(h, rec, first_page_seq=start // rpp,
-                                        last=start + count == n_records)
+            pages = image.pack_data_pages(h, rec, first_page_seq=start // rpp,
+                                          last=start + count == n_records)
             f.write(pages.tobytes())
     return n_records
 
@@ -67,9 +68,9 @@ def numpy_read_sum(path: Path) -> int:
 
 
 def decode_all(path: Path) -> int:
-    report = fmt.DecodeReport()
+    report = reader.DecodeReport()
     total = 0
-    for _, rec in fmt.iter_record_chunks(path, report=report):
+    for _, rec in reader.iter_record_chunks(path, report=report):
         total += int(rec["long"][:, 0].sum(dtype=np.int64))
     assert report.n_bad_pages == 0 and report.records > 0
     return report.records

@@ -4,7 +4,8 @@ Imports without amaranth or cocotb.
 """
 
 from .curvature import curvature
-from .format import FormatError, Image, SessionHeader, read_image
+from .format import FormatError, SessionHeader
+from .reader import Image, read_image
 
 __version__ = "0.1.0"
 __all__ = [

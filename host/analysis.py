@@ -1,7 +1,7 @@
 """Analysis of a decoded image: distance, curvature, strain, bends, laps, tables and plots.
 
 :func:`analyze` is the one entry point (the CLI's ``odoscope analyze`` calls it). From
-an :class:`~odoscope.host.format.Image` (and optionally the run's
+an :class:`~odoscope.host.reader.Image` (and optionally the run's
 :class:`~odoscope.host.truth.Truth`) it computes, vectorised over all samples:
 
 - distances (:mod:`odoscope.host.distance`): CntL of each odometer, CntS, and their
@@ -38,7 +38,8 @@ import numpy as np
 from .bends import Bend, BendMatch, BendParams, detect_bends, detector_median, match_bends
 from .curvature import curvature
 from .distance import Distances, distances, truth_step_at, unique_records
-from .format import DecodeReport, FormatError, Image, SessionHeader, Status
+from .format import FormatError, SessionHeader, Status
+from .reader import DecodeReport, Image
 from .truth import Truth
 
 __all__ = [
@@ -322,7 +323,7 @@ def analyze(
     """Analyse a decoded image; write the outputs to ``out_dir`` when given.
 
     Args:
-        image: from :func:`odoscope.host.format.read_image` (records in any order;
+        image: from :func:`odoscope.host.reader.read_image` (records in any order;
             repeated ``sample_index`` values are dropped, the first kept).
         truth: the simulated run's truth: adds errors, laps, ideal curvature and the
             match of the bends against its elbows.

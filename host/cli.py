@@ -19,7 +19,8 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 
 from . import __version__
-from .format import FormatError, Image, Status, read_image
+from .format import FormatError, Status
+from .reader import Image, read_image
 from .truth import Truth, truth_path_for
 
 __all__ = ["main"]
@@ -76,7 +77,7 @@ def simulate(circuit: str, laps: int, odometers: int, slip: str, seed: int,
     records = golden.run(run.header, run.counts, run.imu)
     t2 = time.perf_counter()
     output.parent.mkdir(parents=True, exist_ok=True)
-    from .format import write_image
+    from .image import write_image
 
     pages = write_image(output, run.header, records)
     truth_path = truth_path_for(output)

@@ -56,7 +56,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from odoscope.host.format import SessionHeader, Status, pack_data_pages
+from odoscope.host.format import SessionHeader, Status
+from odoscope.host.image import pack_data_pages
 
 from .streams import CountStream, ImuStream
 

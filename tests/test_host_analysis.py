@@ -10,7 +10,8 @@ import pytest
 from test_host_distance import ELBOW_45, K_ELBOW, R_ODO, synthetic_run
 
 from odoscope.host.analysis import analyze, moving_average
-from odoscope.host.format import DecodeReport, FormatError, Image, Status
+from odoscope.host.format import FormatError, Status
+from odoscope.host.reader import DecodeReport, Image
 
 SEGMENTS = [(1.0, 0.0), (ELBOW_45, K_ELBOW), (1.5, 0.0), (ELBOW_45, K_ELBOW), (1.0, 0.0)]
 

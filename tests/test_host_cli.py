@@ -9,6 +9,7 @@ import pytest
 
 from odoscope.host import format as fmt
 from odoscope.host.cli import main
+from odoscope.host.image import write_image
 
 
 def small_image(tmp_path, count=100):
@@ -18,7 +19,7 @@ def small_image(tmp_path, count=100):
     rec["position"] = np.arange(1, count + 1)
     rec["long"] = np.arange(1, count + 1)[:, None] * 800
     path = tmp_path / "small.img"
-    fmt.write_image(path, h, rec)
+    write_image(path, h, rec)
     return path
 
 

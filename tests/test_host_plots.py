@@ -10,7 +10,7 @@ from test_host_distance import ELBOW_45, K_ELBOW, synthetic_run
 
 from odoscope.host import plots
 from odoscope.host.analysis import analyze
-from odoscope.host.format import DecodeReport, Image
+from odoscope.host.reader import DecodeReport, Image
 
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 

@@ -3,7 +3,9 @@
 import numpy as np
 import pytest
 
-from odoscope.host.format import SessionHeader, Status, read_image, write_image
+from odoscope.host.format import SessionHeader, Status
+from odoscope.host.image import write_image
+from odoscope.host.reader import read_image
 from odoscope.sim import golden
 from odoscope.sim.streams import CountStream, ImuStream
 
