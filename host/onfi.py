@@ -157,6 +157,10 @@ class OnfiTiming:
     - tWC: WE# cycle time; tWP / tWH: WE# low / high time
     - tWHR: WE# rising to RE# low (command to status or data read)
     - tWW: WP# transition to WE# low
+    - tRST: RESET busy time (max); tFEAT: SET/GET FEATURES busy time (max)
+    - tRHOH / tRLOH / tCOH: output hold after RE# high / after RE# low (EDO) / after
+      CE# high: minima the chip guarantees (data stays valid at least that long)
+    - tCEH: CE# high hold time (min)
     """
 
     mode: int
@@ -189,6 +193,10 @@ class OnfiTiming:
     tWW: float
     tRST: float
     tFEAT: float
+    tRHOH: float = 0
+    tRLOH: float = 0
+    tCOH: float = 0
+    tCEH: float = 20
 
     #: The parameters that are maxima; all others are minima.
     MAXIMA = frozenset({"tREA", "tCEA", "tWB", "tCHZ", "tRHZ", "tRST", "tFEAT"})
@@ -205,10 +213,10 @@ class OnfiTiming:
 
 def _mode(mode: int, tADL, tALH, tALS, tAR, tCEA, tCH, tCHZ, tCLH, tCLR, tCLS, tCS, tDH,
           tDS, tIR, tRC, tREA, tREH, tRHW, tRHZ, tRP, tRR, tWB, tWC, tWH, tWHR, tWP, tWW,
-          tRST, tFEAT) -> OnfiTiming:
+          tRST, tFEAT, tRHOH, tRLOH, tCOH, tCEH) -> OnfiTiming:
     return OnfiTiming(mode, tADL, tALH, tALS, tAR, tCEA, tCH, tCHZ, tCLH, tCLR, tCLS, tCS,
                       tDH, tDS, tIR, tRC, tREA, tREH, tRHW, tRHZ, tRP, tRR, tWB, tWC, tWH,
-                      tWHR, tWP, tWW, tRST, tFEAT)
+                      tWHR, tWP, tWW, tRST, tFEAT, tRHOH, tRLOH, tCOH, tCEH)
 
 
 # Ref: ONFI 1.0, asynchronous timing parameters per timing mode; the values are those
@@ -217,19 +225,19 @@ def _mode(mode: int, tADL, tALH, tALS, tAR, tCEA, tCH, tCHZ, tCLH, tCLR, tCLS, t
 #: ONFI timing modes 0..5; ``TIMING_MODES[m].mode == m``. Mode 0 after power-on and RESET.
 TIMING_MODES: tuple[OnfiTiming, ...] = (
     #     tADL tALH tALS tAR tCEA tCH tCHZ tCLH tCLR tCLS tCS tDH tDS tIR tRC tREA tREH
-    #     tRHW tRHZ tRP tRR tWB tWC tWH tWHR tWP tWW tRST tFEAT
+    #     tRHW tRHZ tRP tRR tWB tWC tWH tWHR tWP tWW tRST tFEAT tRHOH tRLOH tCOH tCEH
     _mode(0, 400, 20, 50, 25, 100, 20, 100, 20, 20, 50, 70, 20, 40, 10, 100, 40, 30,
-          200, 200, 50, 40, 200, 100, 30, 120, 50, 100, 250_000_000, 1000),
+          200, 200, 50, 40, 200, 100, 30, 120, 50, 100, 250_000_000, 1000, 0, 0, 0, 20),
     _mode(1, 400, 10, 25, 10, 45, 10, 50, 10, 10, 25, 35, 10, 20, 0, 50, 30, 15,
-          100, 100, 25, 20, 100, 45, 15, 80, 25, 100, 500_000, 1000),
+          100, 100, 25, 20, 100, 45, 15, 80, 25, 100, 500_000, 1000, 15, 0, 15, 20),
     _mode(2, 400, 10, 15, 10, 30, 10, 50, 10, 10, 15, 25, 5, 15, 0, 35, 25, 15,
-          100, 100, 17, 20, 100, 35, 15, 80, 17, 100, 500_000, 1000),
+          100, 100, 17, 20, 100, 35, 15, 80, 17, 100, 500_000, 1000, 15, 0, 15, 20),
     _mode(3, 400, 5, 10, 10, 25, 5, 50, 5, 10, 10, 25, 5, 10, 0, 30, 20, 10,
-          100, 100, 15, 20, 100, 30, 10, 80, 15, 100, 500_000, 1000),
+          100, 100, 15, 20, 100, 30, 10, 80, 15, 100, 500_000, 1000, 15, 0, 15, 20),
     _mode(4, 400, 5, 10, 10, 25, 5, 30, 5, 10, 10, 20, 5, 10, 0, 25, 20, 10,
-          100, 100, 12, 20, 100, 25, 10, 80, 12, 100, 500_000, 1000),
+          100, 100, 12, 20, 100, 25, 10, 80, 12, 100, 500_000, 1000, 15, 5, 15, 20),
     _mode(5, 400, 5, 10, 10, 25, 5, 30, 5, 10, 10, 15, 5, 7, 0, 20, 16, 7,
-          100, 100, 10, 20, 100, 20, 7, 80, 10, 100, 500_000, 1000),
+          100, 100, 10, 20, 100, 20, 7, 80, 10, 100, 500_000, 1000, 15, 5, 15, 20),
 )
 
 

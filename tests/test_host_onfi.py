@@ -199,7 +199,10 @@ def test_timing_modes_match_the_linux_onfi_sdr_table() -> None:
     assert (m4.tWP, m4.tRC, m4.tCS, m4.tCHZ) == (12, 25, 20, 30)
     assert (m5.tWP, m5.tWH, m5.tWC, m5.tREA, m5.tDS, m5.tCS, m5.tREH) == (
         10, 7, 20, 16, 7, 15, 7)
+    assert [(m.tRHOH, m.tRLOH, m.tCOH) for m in onfi.TIMING_MODES] == [
+        (0, 0, 0), (15, 0, 15), (15, 0, 15), (15, 0, 15), (15, 5, 15), (15, 5, 15)]
     for m in onfi.TIMING_MODES:
+        assert m.tCEH == 20
         assert m.tADL == 400 and m.tWW == 100 and m.tFEAT == 1000
         assert set(m.as_dict()) == {f.name for f in dataclasses.fields(m)} - {"mode"}
 
