@@ -41,6 +41,7 @@ docs: $(STAMP)
 	$(PY) -c 'from odoscope.host.format import format_markdown as f; print(f(), end="")' > docs/format.md
 
 bench: $(STAMP) simulators
+	$(PY) bench/capacity.py
 	$(PY) bench/host_decode.py
 	$(PY) bench/gateware_cost.py
 	$(PY) bench/count_rate.py
