@@ -17,11 +17,15 @@ from amaranth.hdl import Module, Mux, Signal, signed
 from amaranth.lib import wiring
 from amaranth.lib.wiring import In, Out
 
+from .core_interface import check_int
+
 __all__ = ["OdometerCounters"]
 
 
 class OdometerCounters(wiring.Component):
     """Long and short counter of one odometer.
+
+    Parameters: ``long_width`` (2..64) and ``short_width`` (2..32) bits.
 
     Ports: ``count`` (-1/0/+1 from the decoder), ``enable`` (count at all: the core
     holds it low while disarmed), ``sample`` (reset the short counter), ``arm``
@@ -29,10 +33,8 @@ class OdometerCounters(wiring.Component):
     """
 
     def __init__(self, long_width: int = 32, short_width: int = 20) -> None:
-        if long_width < 2 or short_width < 2:
-            raise ValueError("counter widths must be at least 2 bits")
-        self.long_width = long_width
-        self.short_width = short_width
+        self.long_width = check_int("long_width", long_width, 2, 64)
+        self.short_width = check_int("short_width", short_width, 2, 32)
         super().__init__({
             "count": In(signed(2)),
             "enable": In(1),

@@ -41,6 +41,8 @@ from amaranth.lib import wiring
 from amaranth.lib.cdc import FFSynchronizer
 from amaranth.lib.wiring import In, Out
 
+from .core_interface import check_int
+
 __all__ = ["QuadratureDecoder", "latency"]
 
 
@@ -52,8 +54,8 @@ def latency(filter_cycles: int) -> int:
 class QuadratureDecoder(wiring.Component):
     """One odometer's quadrature decoder.
 
-    Parameters: ``filter_width`` bits of the runtime ``filter_cycles`` register
-    (filter up to ``2**filter_width - 1`` clocks); ``error_width`` bits of the
+    Parameters: ``filter_width`` (1..16) bits of the runtime ``filter_cycles`` register
+    (filter up to ``2**filter_width - 1`` clocks); ``error_width`` (1..32) bits of the
     saturating error counter.
 
     Ports: ``a``, ``b`` (asynchronous encoder inputs); ``filter_cycles``; ``clear``
@@ -65,10 +67,8 @@ class QuadratureDecoder(wiring.Component):
     """
 
     def __init__(self, filter_width: int = 8, error_width: int = 16) -> None:
-        if filter_width < 1 or error_width < 1:
-            raise ValueError("filter_width and error_width must be at least 1")
-        self.filter_width = filter_width
-        self.error_width = error_width
+        self.filter_width = check_int("filter_width", filter_width, 1, 16)
+        self.error_width = check_int("error_width", error_width, 1, 32)
         super().__init__({
             "a": In(1),
             "b": In(1),

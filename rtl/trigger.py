@@ -17,18 +17,22 @@ from amaranth.hdl import Cat, Module, signed
 from amaranth.lib import wiring
 from amaranth.lib.wiring import In, Out
 
+from .core_interface import MAX_ODOMETERS, check_int
+
 __all__ = ["DistanceTrigger"]
 
 
 class DistanceTrigger(wiring.Component):
-    """Ports: ``short_next`` (array of N signed candidates), ``enable_mask`` (N bits),
+    """Parameters: ``n_odometers`` (1..16), ``short_width`` (2..32, the width of the
+    candidates; ``sd`` has one bit less).
+
+    Ports: ``short_next`` (array of N signed candidates), ``enable_mask`` (N bits),
     ``sd`` (unsigned, counts; 0 never triggers), ``active`` (the core is armed); ``sample``,
     ``forward``, ``reverse``, ``mask``."""
 
     def __init__(self, n_odometers: int, short_width: int = 20) -> None:
-        if not 1 <= n_odometers <= 16:
-            raise ValueError(f"n_odometers must be in 1..16, not {n_odometers}")
-        self.n_odometers = n_odometers
+        self.n_odometers = check_int("n_odometers", n_odometers, 1, MAX_ODOMETERS)
+        self.short_width = check_int("short_width", short_width, 2, 32)
         super().__init__({
             "short_next": In(signed(short_width)).array(n_odometers),
             "enable_mask": In(n_odometers),

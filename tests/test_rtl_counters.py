@@ -82,5 +82,8 @@ def test_long_counter_wraps_at_its_width():
     assert simulate(inputs, 4, 6)[7][1] == -8  # 7 + 1 wraps in 4 bits
 
 
-def test_narrow_widths_are_refused(refused):
-    refused(lambda: OdometerCounters(long_width=1), "counter widths must be at least 2 bits")
+def test_parameters_are_checked(refused):
+    for name, lo, hi in (("long_width", 2, 64), ("short_width", 2, 32)):
+        for bad in (lo - 1, hi + 1, 20.0, "20", True):
+            refused(lambda name=name, bad=bad: OdometerCounters(**{name: bad}),
+                    f"{name} must be an integer in {lo}..{hi}, not {bad!r}")

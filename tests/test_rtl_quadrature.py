@@ -114,9 +114,11 @@ def test_above_the_maximum_rate_counts_are_lost():
     assert sum(c for c, *_ in out) < 300
 
 
-def test_bad_parameters_are_refused(refused):
-    refused(lambda: QuadratureDecoder(filter_width=0),
-            "filter_width and error_width must be at least 1")
+def test_parameters_are_checked(refused):
+    for name, lo, hi in (("filter_width", 1, 16), ("error_width", 1, 32)):
+        for bad in (lo - 1, hi + 1, 8.0, "8", None):
+            refused(lambda name=name, bad=bad: QuadratureDecoder(**{name: bad}),
+                    f"{name} must be an integer in {lo}..{hi}, not {bad!r}")
 
 
 def test_errors_are_tracked_only_while_asked():

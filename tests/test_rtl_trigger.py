@@ -66,5 +66,10 @@ def test_disabled_or_inactive_never_triggers():
     assert out == [(0, 0, 0, 0)] * 3
 
 
-def test_odometer_count_is_checked(refused):
-    refused(lambda: DistanceTrigger(17), "n_odometers must be in 1..16, not 17")
+def test_parameters_are_checked(refused):
+    for bad in (0, 17, 3.0, "3"):
+        refused(lambda bad=bad: DistanceTrigger(bad),
+                f"n_odometers must be an integer in 1..16, not {bad!r}")
+    for bad in (1, 33, 20.0):
+        refused(lambda bad=bad: DistanceTrigger(3, bad),
+                f"short_width must be an integer in 2..32, not {bad!r}")
