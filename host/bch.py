@@ -262,12 +262,13 @@ class BchCode:
         read. Every success is a codeword exactly ``nerr`` bits from the word read. Like
         every bounded-distance decoder, a word with more than t errors that lies within t
         bits of another codeword is "corrected" into that codeword: for this code a
-        chance of the order of 1e-7 per word (none in the tests' 20,000 words with 9 to
-        40 errors). The roots are found by an exhaustive Chien search over the shortened
-        codeword, so a locator that does not split there is always refused (the kernel
-        root finder as packaged in bchlib 2.1.3 reports a "correction" that is no
-        codeword for about 1 in 10^4 such words). Bits of the parity's last byte that
-        carry no parity (codes whose ``ecc_bits`` is not a multiple of 8) are ignored.
+        chance of about V(4200, 8) / 2^104 = 1e-7 per word (none seen in 200,000 random
+        words with 9 to 16 errors). The roots are found by an exhaustive Chien search
+        over the shortened codeword, so a locator that does not split there is always
+        refused (the kernel root finder as packaged in bchlib 2.1.3 reports a
+        "correction" that is no codeword for about 1 in 10^4 such words). Bits of the
+        parity's last byte that carry no parity (codes whose ``ecc_bits`` is not a
+        multiple of 8) are ignored.
         Throughput: clean sectors at the encoder's speed; a sector with errors costs
         about 0.1 ms (one locator per distinct remainder, so identical words such as
         erased sectors cost one).
