@@ -48,11 +48,26 @@ packet).
 The trigger recursion is sequential by nature (each sample depends on where the last
 one reset the short counters); the model runs one scalar step per sample with
 O(log steps) numpy look-ups per odometer, and everything else vectorised.
+
+Record buffer and drops (:class:`RecordBuffer`, :meth:`GoldenModel.run_buffered`):
+:meth:`GoldenModel.run` is the record stream of a reader that keeps up. Which samples
+the gateware drops depends on its record buffer and on the reader's ``ready`` in every
+clock, so the drop rule is a clock-by-clock model of that buffer, given the reader's
+``ready`` per cycle since arm (``ready[t]`` is what the buffer sees in cycle t; after
+the end of the array the reader is ready). A sample in cycle t is kept when the holding
+register is empty in t or its record moves on to the FIFO in t (the mover is idle and
+the FIFO has room for a whole record); otherwise it is dropped. Its sample index,
+position and long counters are not lost: the next kept record carries ``OVERFLOW``,
+``QEP_ERROR`` when an illegal transition happened since the previous kept record, and
+``imu_fresh`` when a packet arrived since then. Drops after the last kept record of a
+session show only in the overflow count.
 """
 
 # Ref: paper sec. 2.3.1 and Fig. 14 (equal-distance sampling, long and short counters).
 
 from __future__ import annotations
+
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -61,7 +76,7 @@ from odoscope.host.image import pack_data_pages
 
 from .streams import CountStream, ImuStream
 
-__all__ = ["GoldenModel", "pages", "run"]
+__all__ = ["BufferedSession", "GoldenModel", "RecordBuffer", "pages", "run", "run_buffered"]
 
 _NEVER = np.iinfo(np.int64).max
 
@@ -223,12 +238,164 @@ class GoldenModel:
         old = cycles - imu.cycle[j] > self.imu_timeout_cycles
         return np.where(~have | old, stale, 0).astype(np.uint16)
 
+    def run_buffered(self, stream: CountStream, imu: ImuStream | None = None,
+                     qep_error_cycles: np.ndarray | None = None, *,
+                     ready: np.ndarray | None = None,
+                     buffer_bytes: int = 1024) -> BufferedSession:
+        """The session through the gateware's record buffer (``buffer_bytes``, as
+        :class:`~odoscope.rtl.record_builder.RecordBuilder`) with a reader whose
+        ``ready`` in cycle t is ``ready[t]`` (None: always ready): every sample, which
+        were kept, and the records sent."""
+        samples = self.run(stream, imu, qep_error_cycles)
+        buffer = RecordBuffer(self.header.record.size, buffer_bytes)
+        kept, held_full = buffer.run(samples["timestamp"].astype(np.int64), ready)
+        return BufferedSession(samples, kept, held_full, _kept_records(samples, kept))
+
+
+@dataclass
+class BufferedSession:
+    """A session through the record buffer (:meth:`GoldenModel.run_buffered`).
+
+    ``samples``: every sample's record as :meth:`GoldenModel.run` gives it; ``kept``:
+    per sample, accepted by the buffer; ``held_full``: per sample, the holding register
+    was occupied in its clock (so a kept one with it set was taken as the held record
+    moved on); ``records``: what the gateware sends, ``samples[kept]`` with
+    ``OVERFLOW``, the carried ``QEP_ERROR`` and ``imu_fresh``."""
+
+    samples: np.ndarray
+    kept: np.ndarray
+    held_full: np.ndarray
+    records: np.ndarray
+
+    @property
+    def dropped(self) -> np.ndarray:
+        """Sample indices of the dropped samples."""
+        return np.flatnonzero(~self.kept)
+
+    @property
+    def overflow_count(self) -> int:
+        return int(np.count_nonzero(~self.kept))
+
+
+def _kept_records(samples: np.ndarray, kept: np.ndarray) -> np.ndarray:
+    """``samples[kept]``, each with what the dropped samples before it would have
+    reported: OVERFLOW, QEP_ERROR, imu_fresh."""
+    idx = np.flatnonzero(kept)
+    rec = samples[idx].copy()
+    if len(idx) == 0:
+        return rec
+    starts = np.concatenate([[0], idx[:-1] + 1])  # group of kept record j: starts[j]..idx[j]
+    qep = (samples["status"] & int(Status.QEP_ERROR)) != 0
+    carried_qep = np.logical_or.reduceat(qep, starts)
+    fresh = np.logical_or.reduceat(samples["imu_fresh"] != 0, starts)
+    overflow = idx > starts
+    rec["status"] |= (np.where(carried_qep, int(Status.QEP_ERROR), 0)
+                      | np.where(overflow, int(Status.OVERFLOW), 0)).astype(np.uint16)
+    rec["imu_fresh"] = fresh.astype(np.uint8)
+    return rec
+
+
+class RecordBuffer:
+    """The gateware's record buffer, clock by clock (rtl/record_builder.py): a holding
+    register, a mover that writes a held record into a word FIFO (``buffer_bytes / 4``
+    32-bit words, Amaranth's ``SyncFIFOBuffered``) one word per clock once the FIFO has
+    room for all ``record_bytes / 4`` of its words, and a serialiser that sends the
+    words as bytes to a reader with the given ``ready``.
+
+    Per clock t, with the state at its start: ``move`` = a record is held, the mover is
+    idle and the FIFO level is at most ``words - record_words``; a sample in t is kept
+    if nothing is held or ``move``. The model keeps only counts (held, mover words left,
+    FIFO level with its output register, bytes left in the serialiser), not data. Idle
+    and stalled stretches (nothing held nor moving, or the reader not ready with nothing
+    else to do) are skipped, so the cost is about one step per clock of traffic.
+    """
+
+    def __init__(self, record_bytes: int, buffer_bytes: int = 1024) -> None:
+        if record_bytes < 4 or record_bytes % 4:
+            raise ValueError(f"record_bytes must be a positive multiple of 4, not "
+                             f"{record_bytes}")
+        if buffer_bytes < record_bytes or buffer_bytes % 4:
+            raise ValueError(f"buffer_bytes must be a multiple of 4 that holds at least one "
+                             f"record ({record_bytes} bytes), not {buffer_bytes}")
+        self.record_bytes = record_bytes
+        self.buffer_bytes = buffer_bytes
+
+    @property
+    def capacity(self) -> int:
+        """Records the buffer holds when the reader stalls: the FIFO's and the held one."""
+        return self.buffer_bytes // self.record_bytes + 1
+
+    def run(self, sample_cycles: np.ndarray,
+            ready: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """(kept, held_full) per sample, for samples in the strictly increasing cycles
+        ``sample_cycles`` (>= 1, since arm) and the reader's ``ready`` per cycle."""
+        cycles = np.asarray(sample_cycles, np.int64)
+        n = len(cycles)
+        kept = np.zeros(n, bool)
+        held_full = np.zeros(n, bool)
+        if n and (cycles[0] < 1 or np.any(np.diff(cycles) < 1)):
+            raise ValueError("sample cycles must be increasing and after the arm cycle 0")
+        rd = None if ready is None else np.asarray(ready, bool)
+        ready_at = None if rd is None else np.flatnonzero(rd)
+        words = self.buffer_bytes // 4
+        rw = self.record_bytes // 4
+        inner_depth = words - 1  # SyncFIFOBuffered: memory of depth - 1 + output register
+        held, left, inner, r_rdy, byte_left = False, 0, 0, False, 0
+        k, t = 0, 0
+        while k < n:
+            if not (held or left or inner or r_rdy or byte_left):
+                t = max(t, int(cycles[k]))  # idle until the next sample
+            rdy = rd is None or t >= len(rd) or bool(rd[t])
+            move = held and left == 0 and inner + r_rdy <= words - rw
+            if (not rdy and byte_left and left == 0 and not move
+                    and (inner == 0 or r_rdy)):
+                # stalled: nothing changes until the reader is ready or a sample comes
+                j = np.searchsorted(ready_at, t)
+                nxt = int(ready_at[j]) if j < len(ready_at) else max(len(rd), t + 1)
+                nxt = min(nxt, int(cycles[k]))
+                if nxt > t:
+                    t = nxt
+                    continue
+            sample = cycles[k] == t
+            if sample:
+                held_full[k] = held
+                kept[k] = not held or move
+            take = byte_left == 0 or (byte_left == 1 and rdy)  # also the FIFO's r_en
+            inner_read = inner != 0 and (not r_rdy or take)
+            write = left != 0
+            if write and inner == inner_depth and not inner_read:
+                raise AssertionError("record buffer model: FIFO written while full")
+            if take:
+                byte_left = 4 if r_rdy else 0
+            elif rdy:
+                byte_left -= 1
+            r_rdy = True if inner_read else (False if take else r_rdy)
+            inner += int(write) - int(inner_read)
+            if move:
+                left, held = rw, False
+            elif left:
+                left -= 1
+            if sample:
+                held = held or kept[k]
+                k += 1
+            t += 1
+        return kept, held_full
+
 
 def run(header: SessionHeader, stream: CountStream, imu: ImuStream | None = None,
         imu_timeout_cycles: int | None = None,
         qep_error_cycles: np.ndarray | None = None) -> np.ndarray:
     """Records of one session (see :class:`GoldenModel`)."""
     return GoldenModel(header, imu_timeout_cycles).run(stream, imu, qep_error_cycles)
+
+
+def run_buffered(header: SessionHeader, stream: CountStream, imu: ImuStream | None = None,
+                 imu_timeout_cycles: int | None = None,
+                 qep_error_cycles: np.ndarray | None = None, *,
+                 ready: np.ndarray | None = None, buffer_bytes: int = 1024) -> BufferedSession:
+    """One session through the record buffer (see :meth:`GoldenModel.run_buffered`)."""
+    return GoldenModel(header, imu_timeout_cycles).run_buffered(
+        stream, imu, qep_error_cycles, ready=ready, buffer_bytes=buffer_bytes)
 
 
 def pages(header: SessionHeader, records: np.ndarray, last: bool = True) -> np.ndarray:

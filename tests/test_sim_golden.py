@@ -172,3 +172,63 @@ def test_qep_errors_flag_the_next_record_once():
     rec = golden.run(h, stream, qep_error_cycles=np.array([5, 40, 41, 95]))
     flagged = (rec["status"] & Status.QEP_ERROR) != 0
     assert list(flagged) == [True, True, True, False, True]
+
+
+def test_buffer_keeps_its_capacity_when_the_reader_never_reads():
+    buffer = golden.RecordBuffer(48, 1024)
+    assert buffer.capacity == 22
+    cycles = 5 + 100 * np.arange(40)
+    kept, held_full = buffer.run(cycles, np.zeros(10_000, bool))
+    assert kept.tolist() == [True] * 22 + [False] * 18
+    assert held_full.tolist() == [False] * 22 + [True] * 18
+
+
+def test_a_sample_in_the_clock_the_held_record_moves_on_is_kept():
+    # 10 is held; in 11 it moves on to the FIFO, so 11 is kept although the holding
+    # register is occupied; 12 finds 11 held while the mover is busy: dropped
+    kept, held_full = golden.RecordBuffer(48).run(np.array([10, 11, 12, 100]))
+    assert kept.tolist() == [True, True, False, True]
+    assert held_full.tolist() == [False, True, True, False]
+
+
+def test_buffered_records_carry_overflow_qep_error_and_imu_freshness_of_the_dropped():
+    h = header(1, 2)
+    stream = CountStream(np.full((60, 1), 1), 4)  # a sample every 8 cycles, 8..240
+    imu = ImuStream(cycle=[3, 60, 61], roll=[1, 2, 3], pitch=[0] * 3, yaw=[0] * 3,
+                    counter=[7, 8, 9])
+    errors = np.array([20, 62, 230])
+    ready = np.ones(400, bool)
+    ready[:170] = False  # the FIFO (2 records) and the holding register fill up
+    s = golden.run_buffered(h, stream, imu, imu_timeout_cycles=1000, qep_error_cycles=errors,
+                            ready=ready, buffer_bytes=2 * 40)
+    assert s.samples["timestamp"].tolist() == list(range(8, 241, 8))
+    # from 170 the reader drains the FIFO; the held record moves on once 10 words are
+    # out (clock 207), so the sample of 208 is kept and the later ones find it held
+    assert s.records["sample_index"].tolist() == [0, 1, 2, 25]
+    assert s.dropped.tolist() == [*range(3, 25), *range(26, 30)] and s.overflow_count == 26
+    status = s.records["status"]
+    assert ((status & Status.OVERFLOW) != 0).tolist() == [False, False, False, True]
+    # 20 is in record 2's own interval, 62 fell on a dropped sample, 230 after the last
+    # kept record
+    assert ((status & Status.QEP_ERROR) != 0).tolist() == [False, False, True, True]
+    assert s.records["imu_fresh"].tolist() == [1, 0, 0, 1]
+    assert s.records["imu_counter"].tolist() == [7, 7, 7, 9]
+    assert np.array_equal(s.records[["timestamp", "position", "long"]],
+                          s.samples[s.kept][["timestamp", "position", "long"]])
+
+
+def test_a_reader_that_keeps_up_gets_every_record_of_run():
+    h = header(3, 7)
+    stream = CountStream(np.random.default_rng(4).integers(0, 4, (200, 3)), 60)
+    ready = np.random.default_rng(5).random(stream.n_cycles) < 0.5
+    for r in (None, ready):
+        s = golden.run_buffered(h, stream, ready=r)
+        assert s.kept.all() and np.array_equal(s.records, golden.run(h, stream))
+
+
+def test_buffer_parameters_are_checked():
+    with pytest.raises(ValueError, match="buffer_bytes must be a multiple of 4 that holds at "
+                                         "least one record"):
+        golden.RecordBuffer(48, 44)
+    with pytest.raises(ValueError, match="sample cycles must be increasing"):
+        golden.RecordBuffer(48).run(np.array([5, 5]))
