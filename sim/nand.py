@@ -275,6 +275,7 @@ class NandChip:
         self._last_busy_op = ""
         self._t_ready = _NEVER
         self._t_op_edge = _NEVER
+        self._op_twb, self._op_mode = 0.0, 0
         self._cmd: int | None = None
         self._addr: list[int] = []
         self._data_count = 0
@@ -514,9 +515,12 @@ class NandChip:
         self._violation(name, t, f"{pin} changed {{m}} ns after WE# rising", t - self._t_we_rise)
 
     def _wb_check(self, t: float, strobe: str) -> None:
-        if t < self._t_op_edge + self.timing.tWB - _EPS:
-            self._violation("tWB", t, f"{strobe} low {{m}} ns after the WE# edge that started "
-                            f"{self._last_busy_op}", t - self._t_op_edge)
+        # tWB of the mode the operation started in (RESET returns to mode 0 meanwhile)
+        if t < self._t_op_edge + self._op_twb - _EPS:
+            raise NandTimingError(
+                f"tWB violated at {t:.1f} ns: {strobe} low {t - self._t_op_edge:.1f} ns after "
+                f"the WE# edge that started {self._last_busy_op}, needs {self._op_twb:g} ns "
+                f"(mode {self._op_mode})")
 
     def _protocol(self, t: float, message: str) -> None:
         raise NandProtocolError(f"at {t:.1f} ns: {message}")
@@ -593,9 +597,9 @@ class NandChip:
             self._protocol(t, f"RE# low while {'CLE' if p.cle else 'ALE'} is high")
         self._violation("tREH", t, "RE# high for {m} ns", t - self._t_re_rise)
         self._violation("tRC", t, "RE# cycle of {m} ns", t - self._t_re_fall)
-        self._violation("tWHR", t, "RE# low {m} ns after WE# rising", t - self._t_we_rise)
         self._violation("tAR", t, "RE# low {m} ns after ALE low", t - self._t_ale_fall)
         self._violation("tCLR", t, "RE# low {m} ns after CLE low", t - self._t_cle_fall)
+        self._violation("tWHR", t, "RE# low {m} ns after WE# rising", t - self._t_we_rise)
         self._wb_check(t, "RE#")
         self._t_re_fall = t
         if self._cmd == onfi.CMD_READ_1 and not self._addr and self._page_loaded:
@@ -876,6 +880,7 @@ class NandChip:
         self._busy = _Busy(op, t, t_low, t_low + duration, finish, tear)
         self._last_busy_op = op
         self._t_op_edge = t
+        self._op_twb, self._op_mode = self.timing.tWB, self.timing_mode
 
     def _advance(self, t: float) -> None:
         b = self._busy
@@ -1052,10 +1057,34 @@ class NandPinDriver:
         for t, changes in sorted(events, key=lambda e: e[0]):
             self._apply(t, **changes)
 
+    def set_pins(self, **changes: int | None) -> int | None:
+        """Change pins now, with no timing of the driver's own (for tests that build
+        their own sequences), and step the chip; returns the chip's output."""
+        p, t = self.pins, self.t
+        for name, value in changes.items():
+            old = getattr(p, name)
+            if value == old:
+                continue
+            if name == "we_n":
+                self._t_we_rise, self._t_we_fall = ((t, self._t_we_fall) if value
+                                                    else (self._t_we_rise, t))
+            elif name == "re_n":
+                self._t_re_rise, self._t_re_fall = ((t, self._t_re_fall) if value
+                                                    else (self._t_re_rise, t))
+            elif name == "ce_n":
+                self._t_ce_rise, self._t_ce_fall = ((t, self._t_ce_fall) if value
+                                                    else (self._t_ce_rise, t))
+            elif name == "cle" and not value:
+                self._t_cle_fall = t
+            elif name == "ale" and not value:
+                self._t_ale_fall = t
+            elif name == "wp_n":
+                self._t_wp = t
+        return self._apply(t, **changes)
+
     def set_wp(self, wp_n: int) -> None:
         """Drive WP# now."""
-        self._t_wp = self.t
-        self._apply(self.t, wp_n=wp_n)
+        self.set_pins(wp_n=wp_n)
 
     def wait(self, ns: float) -> None:
         """Let ``ns`` pass (and step the chip at the end)."""
@@ -1169,7 +1198,7 @@ class NandPinDriver:
 
     # ------------------------------------------------------------------ operations
 
-    def _address(self, column: int | None, row: int | None) -> None:
+    def send_address(self, column: int | None, row: int | None) -> None:
         chip = self.chip
         if column is not None:
             for i in range(chip.column_cycles):
@@ -1178,7 +1207,7 @@ class NandPinDriver:
             for i in range(chip.row_cycles):
                 self.latch("address", row >> (8 * i) & 0xFF)
 
-    def _row(self, page: int) -> int:
+    def row_address(self, page: int) -> int:
         ppb = self.chip.geometry.pages_per_block
         return (page // ppb) << (ppb - 1).bit_length() | page % ppb
 
@@ -1243,14 +1272,14 @@ class NandPinDriver:
     def erase(self, block: int) -> int:
         """BLOCK ERASE (60h, row, D0h), wait for ready; the status byte."""
         self.latch("command", onfi.CMD_ERASE_1)
-        self._address(None, self._row(block * self.chip.geometry.pages_per_block))
+        self.send_address(None, self.row_address(block * self.chip.geometry.pages_per_block))
         self.wait_ready(self.latch("command", onfi.CMD_ERASE_2))
         return self.read_status()
 
     def program(self, page: int, data: bytes, column: int = 0) -> int:
         """PAGE PROGRAM (80h, column, row, data, 10h), wait for ready; the status byte."""
         self.latch("command", onfi.CMD_PROGRAM_1)
-        self._address(column, self._row(page))
+        self.send_address(column, self.row_address(page))
         for b in data:
             self.latch("data", b)
         self.wait_ready(self.latch("command", onfi.CMD_PROGRAM_2))
@@ -1262,7 +1291,7 @@ class NandPinDriver:
         if n is None:
             n = self.chip.geometry.raw_page_size - column
         self.latch("command", onfi.CMD_READ_1)
-        self._address(column, self._row(page))
+        self.send_address(column, self.row_address(page))
         self.wait_ready(self.latch("command", onfi.CMD_READ_2))
         data = self.read_bytes(n, after_busy=True)
         self._deselect()
