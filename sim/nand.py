@@ -262,6 +262,7 @@ class NandChip:
         ``require_reset``). The array keeps its contents. ``t_ns`` is the time of the
         power-on (the model's clock must not go back)."""
         self.powered = True
+        self._adopt = True  # the first step after power-on takes the pins as they are
         self.reset_seen = False
         self.timing_mode = 0
         self.features: dict[int, bytes] = {onfi.FEATURE_TIMING_MODE: bytes(4)}
@@ -415,7 +416,8 @@ class NandChip:
         is harmless). ``io`` is the byte the controller drives, or None when it does not
         drive IO. ``out`` is the byte the chip drives and that is valid at ``t_ns``, or
         None when it does not drive or the data is not valid yet (or any more); a bus
-        model should then read an arbitrary value. ``rb_n`` is R/B#. Edges at the same
+        model should then read an arbitrary value. ``rb_n`` is R/B#. The first call after
+        power-on takes the pins as they are (no edges). Edges at the same
         instant are taken in the order: WE#/RE# rising, then level changes (CE#, CLE,
         ALE, IO, WP#), then WE#/RE# falling.
 
@@ -430,6 +432,11 @@ class NandChip:
         self._advance(t_ns)
         p = self._pins
         t = t_ns
+        if self._adopt:
+            self._adopt = False
+            p.ce_n, p.cle, p.ale, p.we_n, p.re_n, p.wp_n, p.io = (ce_n, cle, ale, we_n, re_n,
+                                                                  wp_n, io)
+            return None, self._rb_n(t)
         if p.we_n == 0 and we_n:
             self._we_rise(t)
         if p.re_n == 0 and re_n:

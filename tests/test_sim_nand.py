@@ -776,3 +776,149 @@ def test_the_model_is_deterministic_for_a_seed() -> None:
 
     assert run(1) == run(1)
     assert run(1) != run(2)
+
+
+# --------------------------------------------------------------------------- cocotb adapter
+# The cocotb tests below run inside the simulator (this module is also the cocotb test
+# module); the pytest test builds a top whose ports are only the NAND pins.
+
+NAND_TOP = """module nand_top(input nand__ce_n, input nand__cle, input nand__ale,
+  input nand__we_n, input nand__re_n, input nand__wp_n, input [7:0] nand__io_o,
+  input nand__io_oe, input [7:0] nand__io_i, input nand__rb_n);
+endmodule
+"""
+
+
+class _CocotbPins:
+    """A slow, simple controller in cocotb: every change 100 ns after the previous one."""
+
+    def __init__(self, dut) -> None:
+        self.dut = dut
+        for name, value in (("ce_n", 1), ("cle", 0), ("ale", 0), ("we_n", 1), ("re_n", 1),
+                            ("wp_n", 1), ("io_o", 0), ("io_oe", 0)):
+            getattr(dut, f"nand__{name}").value = value
+
+    async def set(self, **pins: int) -> None:
+        from cocotb.triggers import Timer
+
+        for name, value in pins.items():
+            getattr(self.dut, f"nand__{name}").value = value
+        await Timer(100, "ns")
+
+    async def latch(self, cle: int, ale: int, value: int) -> None:
+        await self.set(cle=cle, ale=ale, io_o=value, io_oe=1, we_n=0)
+        await self.set(we_n=1)
+
+    async def read(self) -> int:
+        await self.set(cle=0, ale=0, io_oe=0)
+        await self.set(re_n=0)  # sampled 100 ns later: after tREA
+        value = int(self.dut.nand__io_i.value)
+        await self.set(re_n=1)
+        await self.set()  # tRHW 200 ns before the next WE# low
+        return value
+
+    async def wait_ready(self) -> None:
+        from cocotb.triggers import Timer
+
+        await Timer(300, "ns")
+        while not int(self.dut.nand__rb_n.value):
+            await Timer(100, "ns")
+
+
+try:
+    import cocotb as _cocotb
+except ImportError:  # pragma: no cover - cocotb is part of the sim extra
+    _cocotb = None
+
+if _cocotb is not None:
+
+    async def _setup(dut, **kwargs):
+        from cocotb.triggers import Timer
+
+        from odoscope.sim.nand_bus import NandModel
+
+        pins = _CocotbPins(dut)
+        await Timer(1, "us")  # the previous test's pins settle
+        model = NandModel(dut, "nand", NandChip(G, array=FAST), **kwargs)
+        await pins.set(ce_n=0)
+        return pins, model
+
+    @_cocotb.test()
+    async def nand_bus_reset_read_id_and_status(dut) -> None:
+        pins, model = await _setup(dut)
+        await pins.latch(1, 0, onfi.CMD_RESET)
+        await pins.wait_ready()
+        await pins.latch(1, 0, onfi.CMD_READ_ID)
+        await pins.latch(0, 1, 0x00)
+        assert bytes([await pins.read() for _ in range(5)]) == onfi.READ_ID_00
+        await pins.latch(1, 0, onfi.CMD_READ_STATUS)
+        assert await pins.read() == READY | onfi.STATUS_WP_N
+        await pins.set(re_n=0)
+        await pins.set(re_n=1)
+        await pins.set()
+        from cocotb.simtime import get_sim_time
+        from cocotb.triggers import Timer
+
+        dut.nand__re_n.value = 0
+        await Timer(10, "ns")
+        t_fall = get_sim_time("ns") - 10
+        # the model wakes by itself at tREA, with no pin change, to drive the status
+        assert model.chip.next_event_ns(t_fall + 10) == pytest.approx(t_fall + M0.tREA)
+        steps = model.steps
+        await Timer(90, "ns")
+        assert model.steps == steps + 1
+        assert int(dut.nand__io_i.value) == READY | onfi.STATUS_WP_N
+        assert model.error is None
+
+    @_cocotb.test(expect_error=NandTimingError)
+    async def nand_bus_a_violation_ends_the_test(dut) -> None:
+        from cocotb.triggers import Timer
+
+        pins, _ = await _setup(dut)
+        await pins.set(cle=1, io_o=onfi.CMD_RESET, io_oe=1, we_n=0)
+        await pins.set(we_n=1)
+        dut.nand__we_n.value = 0  # 100 ns after the RESET edge: within tWB
+        await Timer(10, "ns")
+        dut.nand__we_n.value = 1
+        await Timer(100, "ns")
+
+    @_cocotb.test()
+    async def nand_bus_records_the_chips_message(dut) -> None:
+        from cocotb.simtime import get_sim_time
+        from cocotb.triggers import Timer
+
+        pins, model = await _setup(dut, fail_test=False)
+        await pins.latch(1, 0, onfi.CMD_RESET)
+        await pins.wait_ready()
+        await pins.latch(1, 0, onfi.CMD_READ_STATUS)
+        await pins.set(cle=0, io_oe=0)
+        await pins.set(re_n=0)
+        dut.nand__io_oe.value = 1
+        await Timer(1, "ns")
+        t = get_sim_time("ns") - 1
+        assert str(model.error) == (f"bus contention at {t:.1f} ns: the controller drives IO "
+                                    "(0x70) while the chip drives it (RE# low)")
+
+
+def test_nand_bus_drives_a_verilog_top_in_icarus() -> None:
+    from pathlib import Path
+
+    from odoscope.sim import hdl
+
+    if "icarus" not in hdl.available_simulators():
+        pytest.skip("Icarus is not installed")
+    runner, build_dir = hdl.build("icarus", NAND_TOP, "nand_top", "nand-bus")
+    results = hdl.run(runner, build_dir, "nand_top", "test_sim_nand",
+                      Path(__file__).resolve().parent, {})
+    text = results.read_text()
+    assert text.count("<testcase") == 3 and "<failure" not in text
+
+
+def test_the_first_step_after_power_on_takes_the_pins_as_they_are() -> None:
+    chip = NandChip(G, array=FAST)
+    # CE# low and WP# high from the start: no CE# edge (tCS) and no WP# change (tWW)
+    assert chip.step(0.0, 0, 0, 0, 1, 1, 1, None) == (None, 1)
+    chip.step(10.0, 0, 1, 0, 0, 1, 1, onfi.CMD_RESET)
+    assert chip.step(60.0, 0, 1, 0, 1, 1, 1, onfi.CMD_RESET) == (None, 1)
+    assert chip.step(60.0 + M0.tWB, 0, 1, 0, 1, 1, 1, onfi.CMD_RESET) == (None, 0)
+    assert chip.stats.commands == 1 and chip.reset_seen
