@@ -449,7 +449,8 @@ def _ascii(text: str, size: int, what: str) -> bytes:
 #      features 18h, optional commands 3Fh, "MICRON", JEDEC id 2Ch, 2048+64 bytes,
 #      512+16 partial pages, 64 pages, 4096 blocks, 1 LUN, address cycles 23h, SLC,
 #      80 bad blocks max, 4 partial programs, 4-bit ECC, timing modes 0-5 (tRC 20 ns
-#      at 3.3 V is mode 5).
+#      at 3.3 V is mode 5). The same fields of a parameter page read from an
+#      MT29F8G08ABACAWP (tests/test_host_onfi.py) agree wherever the parts do.
 def build_parameter_page(
     geometry: NandGeometry = MT29F4G08ABADA,
     *,
