@@ -285,9 +285,10 @@ def _kept_records(samples: np.ndarray, kept: np.ndarray) -> np.ndarray:
     if len(idx) == 0:
         return rec
     starts = np.concatenate([[0], idx[:-1] + 1])  # group of kept record j: starts[j]..idx[j]
-    qep = (samples["status"] & int(Status.QEP_ERROR)) != 0
+    upto = idx[-1] + 1  # the drops after the last kept record belong to no record
+    qep = (samples["status"][:upto] & int(Status.QEP_ERROR)) != 0
     carried_qep = np.logical_or.reduceat(qep, starts)
-    fresh = np.logical_or.reduceat(samples["imu_fresh"] != 0, starts)
+    fresh = np.logical_or.reduceat(samples["imu_fresh"][:upto] != 0, starts)
     overflow = idx > starts
     rec["status"] |= (np.where(carried_qep, int(Status.QEP_ERROR), 0)
                       | np.where(overflow, int(Status.OVERFLOW), 0)).astype(np.uint16)

@@ -213,6 +213,14 @@ def test_buffered_records_carry_overflow_qep_error_and_imu_freshness_of_the_drop
     assert ((status & Status.QEP_ERROR) != 0).tolist() == [False, False, True, True]
     assert s.records["imu_fresh"].tolist() == [1, 0, 0, 1]
     assert s.records["imu_counter"].tolist() == [7, 7, 7, 9]
+    # an error and a packet after the last kept record reach no record
+    late = golden.run_buffered(h, stream, ImuStream(cycle=[3, 230], roll=[1, 2], pitch=[0, 0],
+                                                    yaw=[0, 0], counter=[7, 8]),
+                               imu_timeout_cycles=1000, qep_error_cycles=np.array([230]),
+                               ready=ready, buffer_bytes=2 * 40)
+    assert late.records["sample_index"].tolist() == [0, 1, 2, 25]
+    assert late.records["imu_fresh"].tolist() == [1, 0, 0, 0]
+    assert not np.any(late.records["status"] & Status.QEP_ERROR)
     assert np.array_equal(s.records[["timestamp", "position", "long"]],
                           s.samples[s.kept][["timestamp", "position", "long"]])
 
