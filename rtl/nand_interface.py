@@ -55,10 +55,12 @@ NAND_COMMAND = data.StructLayout({
 
 #: The outcome of one command: ``ok`` is status bit 0 (FAIL) clear after ERASE and
 #: PROGRAM, 1 for the others; ``status`` is the status byte read at the end (READ
-#: STATUS after ERASE/PROGRAM/STATUS; 0 otherwise).
+#: STATUS after ERASE/PROGRAM/STATUS; 0 otherwise); ``timeout``: the chip stayed busy
+#: beyond the controller's limit (``ok`` is 0, a READ sent no ``rdata`` bytes).
 NAND_RESULT = data.StructLayout({
     "ok": unsigned(1),
     "status": unsigned(8),
+    "timeout": unsigned(1),
 })
 
 
@@ -94,12 +96,19 @@ class NandCommandSignature(wiring.Signature):
 
 class NandInfoSignature(wiring.Signature):
     """Start-up results, from the controller's side. Valid once ``ready`` or ``failed``
-    is high; ``cmd`` is accepted only while ``ready``."""
+    is high; ``cmd`` is accepted only while ``ready``.
+
+    ``failed``: no ONFI chip, no valid parameter page copy, a geometry beyond the
+    controller's limits, or (``timeout``) a chip that stayed busy; the chip is then
+    never written. ``param_copy``: the parameter page copy used; ``blocks``: blocks of
+    LUN 0; ``timing_modes``: the parameter page's timing mode bits (bit m = mode m);
+    ``timing_mode``: the mode the controller and the chip run in."""
 
     def __init__(self) -> None:
         super().__init__({
             "ready": Out(1),
             "failed": Out(1),
+            "timeout": Out(1),
             "onfi": Out(1),
             "param_copy": Out(2),
             "page_size": Out(16),
@@ -108,6 +117,7 @@ class NandInfoSignature(wiring.Signature):
             "blocks": Out(32),
             "row_cycles": Out(3),
             "column_cycles": Out(3),
+            "timing_modes": Out(6),
             "timing_mode": Out(3),
             "manufacturer_id": Out(8),
             "device_id": Out(8),
