@@ -1,8 +1,9 @@
 """Verilog export of the gateware: ``make verilog`` writes build/verilog/.
 
 For each top: ``<name>.v`` (Amaranth's built-in Yosys, no system Yosys needed) and
-``<name>.ports.json`` (every port: name, direction, width), so a board integrator or a
-testbench can see the interface without reading the Verilog.
+``<name>.ports.json`` (every port: name, direction, width, and for a struct-shaped port
+such as ``records__payload`` or ``imu__payload`` its fields: name, bit offset, width), so
+a board integrator or a testbench can see the interface without reading the Verilog.
 """
 
 from __future__ import annotations
@@ -13,7 +14,7 @@ from pathlib import Path
 
 from amaranth.back import verilog
 from amaranth.hdl import Shape
-from amaranth.lib import wiring
+from amaranth.lib import data, wiring
 
 from .core import SamplingCore
 
@@ -28,7 +29,8 @@ def core_verilog(n_odometers: int = 3, **kwargs) -> tuple[str, SamplingCore]:
 
 def ports_of(component: wiring.Component) -> list[dict]:
     """The ports of ``component`` as they appear in its Verilog (``a__b`` for nested
-    members), with direction and width; plus ``clk`` and ``rst``."""
+    members), with direction and width, and the fields of struct-shaped ports; plus
+    ``clk`` and ``rst``."""
     ports = [{"name": "clk", "direction": "input", "width": 1},
              {"name": "rst", "direction": "input", "width": 1}]
     for path, member, _value in component.signature.flatten(component):
@@ -37,8 +39,12 @@ def ports_of(component: wiring.Component) -> list[dict]:
             continue
         flow = member.flow
         width = Shape.cast(member.shape).width
-        ports.append({"name": name, "direction": "input" if flow == wiring.In else "output",
-                      "width": width})
+        port = {"name": name, "direction": "input" if flow == wiring.In else "output",
+                "width": width}
+        if isinstance(member.shape, data.StructLayout):
+            port["fields"] = [{"name": field_name, "offset": field.offset, "width": field.width}
+                              for field_name, field in member.shape]
+        ports.append(port)
     return ports
 
 

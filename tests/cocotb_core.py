@@ -1,26 +1,27 @@
-"""cocotb testbench of the sampling core (generated Verilog) against the golden model.
+"""cocotb scenarios of the sampling core (generated Verilog) against the golden model.
 
 Loaded inside the simulator by tests/test_cocotb_core.py; parameters come in through
 the environment: N_ODOMETERS, SEED. Every test compares the records the RTL emits with
-the golden model's records for the same encoder stimulus, bit for bit.
+the golden model's records for the same encoder stimulus, bit for bit. The testbench
+(clock, reset, sessions, the record stream's framing and end beat) and the bus models
+are in odoscope.sim (core_tb, quadrature_bus, imu_bus, stream_bus).
 """
 
 from __future__ import annotations
 
 import itertools
 import os
+from dataclasses import replace
 
 import cocotb
 import numpy as np
-from cocotb.clock import Clock
-from cocotb.triggers import ClockCycles, ReadOnly, RisingEdge
+from cocotb.triggers import ReadOnly, RisingEdge
 
 from odoscope.host.format import SessionHeader, Status
 from odoscope.rtl.quadrature import latency
 from odoscope.sim import golden
+from odoscope.sim.core_tb import CoreTB
 from odoscope.sim.encoder import QuadratureWaveform, expected_stream
-from odoscope.sim.quadrature_bus import QuadratureSource
-from odoscope.sim.stream_bus import ByteStreamSink
 from odoscope.sim.streams import CountStream, ImuStream
 
 N = int(os.environ.get("N_ODOMETERS", "3"))
@@ -28,6 +29,7 @@ SEED = int(os.environ.get("SEED", "1"))
 FILTER = 3
 LAT = latency(FILTER)
 IMU_TIMEOUT = 3000
+BUFFER_BYTES = 1024  # the core's default record buffer
 
 
 def session(sd: int, enable_mask: int | None = None) -> SessionHeader:
@@ -45,113 +47,20 @@ def waves_from(stream: CountStream, start: int = 4, lat: int = LAT) -> list[Quad
     return waves
 
 
-class TB:
-    """Clock, reset, configuration, one armed session, record collection."""
-
-    def __init__(self, dut) -> None:
-        self.dut = dut
-        self.started = False
-
-    async def reset(self) -> None:
-        dut = self.dut
-        if not self.started:
-            Clock(dut.clk, 20, unit="ns").start()
-            self.started = True
-        dut.rst.value = 1
-        dut.arm.value = 0
-        dut.stop.value = 0
-        dut.imu_valid.value = 0
-        dut.records__ready.value = 0
-        dut.enc_a.value = 0
-        dut.enc_b.value = 0
-        await ClockCycles(dut.clk, 3)
-        dut.records__ready.value = 1
-        dut.rst.value = 0
-        await RisingEdge(dut.clk)
-
-    async def session(self, header: SessionHeader, waves: list[QuadratureWaveform],
-                      pause=None, imu: ImuStream | None = None,
-                      filter_cycles: int = FILTER,
-                      imu_timeout: int = IMU_TIMEOUT) -> np.ndarray:
-        """Arm, play ``waves`` (and ``imu``), drain, stop; returns the records received."""
-        sink = await self.start(header, waves, pause, imu, filter_cycles, imu_timeout)
-        await self.play_done()
-        await self.drain(sink, header)
-        await self.stop()
-        return np.frombuffer(bytes(sink.data), header.record.dtype)
-
-    async def start(self, header: SessionHeader, waves: list[QuadratureWaveform],
-                    pause=None, imu: ImuStream | None = None, filter_cycles: int = FILTER,
-                    imu_timeout: int = IMU_TIMEOUT) -> ByteStreamSink:
-        """Configure, arm (cycle 0) and start playing; returns the running sink."""
-        dut = self.dut
-        source = QuadratureSource(dut.clk, dut.enc_a, dut.enc_b, waves)
-        source.set_idle()
-        dut.sd.value = header.sampling_distance
-        dut.enable_mask.value = header.enable_mask
-        dut.filter_cycles.value = filter_cycles
-        dut.imu_timeout.value = imu_timeout
-        await ClockCycles(dut.clk, 8)  # let idle levels through the synchronisers
-        sink = ByteStreamSink(dut.clk, dut.records__payload, dut.records__valid,
-                              dut.records__ready, pause)
-        await RisingEdge(dut.clk)
-        dut.arm.value = 1  # cycle 0
-        self.tasks = [cocotb.start_soon(source.run(0))]
-        cocotb.start_soon(sink.run())
-        if imu is not None:
-            self.tasks.append(cocotb.start_soon(self._imu(imu)))
-        await RisingEdge(dut.clk)
-        dut.arm.value = 0
-        self.source = source
-        return sink
-
-    async def play_done(self) -> None:
-        """Wait for the stimulus to end and its last counts to pass the decoders."""
-        for task in self.tasks:
-            await task
-        await ClockCycles(self.dut.clk, LAT + 4)
-        self.n_cycles = self.source.last_cycle + LAT + 8
-
-    async def drain(self, sink: ByteStreamSink, header: SessionHeader) -> None:
-        """Wait until every record written has been received and the core is idle."""
-        dut = self.dut
-        for _ in range(200_000):
-            await RisingEdge(dut.clk)
-            await ReadOnly()
-            complete = len(sink.data) == int(dut.records_written.value) * header.record.size
-            if complete and not dut.busy.value:
-                break
-        else:
-            raise AssertionError(f"seed {SEED}: the record stream did not drain")
-        sink.stop()
-        await RisingEdge(dut.clk)  # out of the read-only phase
-
-    async def stop(self) -> None:
-        dut = self.dut
-        dut.stop.value = 1
-        await RisingEdge(dut.clk)
-        dut.stop.value = 0
-
-    async def _imu(self, imu: ImuStream) -> None:
-        dut = self.dut
-        now = 0
-        for k, c in enumerate(imu.cycle.tolist()):
-            await ClockCycles(dut.clk, c - now)
-            now = c
-            dut.imu_roll.value = int(imu.roll[k : k + 1].view(np.uint32)[0])
-            dut.imu_pitch.value = int(imu.pitch[k : k + 1].view(np.uint32)[0])
-            dut.imu_yaw.value = int(imu.yaw[k : k + 1].view(np.uint32)[0])
-            dut.imu_counter.value = int(imu.counter[k])
-            dut.imu_valid.value = 1
-            await RisingEdge(dut.clk)
-            now += 1
-            dut.imu_valid.value = 0
+def error_cycles(waves: list[QuadratureWaveform]) -> np.ndarray | None:
+    return np.concatenate([w.error_cycles for w in waves]) if waves else None
 
 
 def expected(header, waves, n_cycles, imu=None, imu_timeout=IMU_TIMEOUT) -> np.ndarray:
-    errors = np.concatenate([w.error_cycles for w in waves]) if waves else None
     return golden.run(header, expected_stream(waves, n_cycles), imu,
-                      imu_timeout_cycles=imu_timeout, qep_error_cycles=errors)
+                      imu_timeout_cycles=imu_timeout, qep_error_cycles=error_cycles(waves))
+
+
+def expected_buffered(header, waves, n_cycles, ready, imu=None, imu_timeout=IMU_TIMEOUT):
+    return golden.run_buffered(header, expected_stream(waves, n_cycles), imu,
+                               imu_timeout_cycles=imu_timeout,
+                               qep_error_cycles=error_cycles(waves), ready=ready,
+                               buffer_bytes=BUFFER_BYTES)
 
 
 def compare(got: np.ndarray, want: np.ndarray, what: str) -> None:
@@ -162,8 +71,13 @@ def compare(got: np.ndarray, want: np.ndarray, what: str) -> None:
         f"{got[len(want)] if len(got) > len(want) else want[len(got)]}")
 
 
+def testbench(dut, what: str) -> CoreTB:
+    return CoreTB(dut, filter_cycles=FILTER, imu_timeout=IMU_TIMEOUT,
+                  context=f"{what} (seed {SEED})")
+
+
 async def check(dut, header, waves, what, min_records=1, **kw) -> np.ndarray:
-    tb = TB(dut)
+    tb = testbench(dut, what)
     await tb.reset()
     got = await tb.session(header, waves, **kw)
     want = expected(header, waves, tb.n_cycles, kw.get("imu"),
@@ -288,9 +202,9 @@ async def test_illegal_transitions(dut):
             waves[i] = waves[i].with_illegal(int(k))
     got = await check(dut, session(9), waves, "illegal transitions", 5)
     assert np.any(got["status"] & Status.QEP_ERROR), f"seed {SEED}"
-    assert int(dut.qep_error_flags.value) == (1 << N) - 1, f"seed {SEED}"
-    counts = int(dut.qep_error_counts.value)
-    width = len(dut.qep_error_counts) // N
+    assert int(dut.status__qep_error_flags.value) == (1 << N) - 1, f"seed {SEED}"
+    counts = int(dut.status__qep_error_counts.value)
+    width = len(dut.status__qep_error_counts) // N
     got_counts = [(counts >> (width * i)) & ((1 << width) - 1) for i in range(N)]
     assert got_counts == [len(w.error_cycles) for w in waves], f"seed {SEED}: {got_counts}"
 
@@ -307,13 +221,38 @@ async def test_maximum_edge_rate(dut):
 
 @cocotb.test()
 async def test_sd_changed_between_runs(dut):
-    tb = TB(dut)
+    tb = testbench(dut, "Sd between runs")
     await tb.reset()
     for sd in (7, 19, 3):
         stream = CountStream(rng(sd).integers(0, 5, (30, N)), 48)
         waves = waves_from(stream)
         got = await tb.session(session(sd), waves)
         compare(got, expected(session(sd), waves, tb.n_cycles), f"Sd {sd}")
+
+
+@cocotb.test()
+async def test_configuration_written_during_a_session_is_ignored(dut):
+    # Sd and the enable mask are latched at arm: values written mid-session must not
+    # reach the trigger (the golden model uses the values at arm)
+    r = rng(11)
+    mask = 0b01  # odometer 0 only
+    header = session(9, enable_mask=mask)
+    stream = CountStream(r.integers(0, 7, (70, N)), 64)
+    waves = waves_from(stream)
+    t1, t2 = 1500, 2800
+    later = {t1: {"sd": 4}, t2: {"enable_mask": ((1 << N) - 1) ^ mask if N > 1 else 1}}
+    got = await check(dut, header, waves, "configuration during a session", 10,
+                      config_at=later)
+    # the writes would have mattered: with the new values the records differ after them
+    n_cycles = stream.n_cycles + 40
+    live_sd = expected(replace(header, sampling_distance=4), waves, n_cycles)
+    assert not np.array_equal(live_sd["timestamp"][live_sd["timestamp"] > t1][:5],
+                              got["timestamp"][got["timestamp"] > t1][:5]), f"seed {SEED}"
+    if N > 1:
+        live_mask = expected(replace(header, enable_mask=later[t2]["enable_mask"]), waves,
+                             n_cycles)
+        assert not np.array_equal(live_mask["trigger_mask"][live_mask["timestamp"] > t2],
+                                  got["trigger_mask"][got["timestamp"] > t2]), f"seed {SEED}"
 
 
 @cocotb.test()
@@ -327,47 +266,64 @@ async def test_enable_mask(dut):
 @cocotb.test()
 async def test_back_pressure_without_loss(dut):
     r = rng(7)
-    pause = (bool(x) for x in itertools.cycle(r.random(997) < 0.4))
     stream = CountStream(r.integers(0, 4, (60, N)), 64)
-    got = await check(dut, session(10), waves_from(stream), "back-pressure", 10, pause=pause)
+    ready = np.resize(r.random(997) >= 0.4, 60 * 64 + 5000)
+    what = "back-pressure"
+    tb = testbench(dut, what)
+    await tb.reset()
+    waves = waves_from(stream)
+    got = await tb.session(session(10), waves, ready=ready)
+    want = expected_buffered(session(10), waves, tb.n_cycles, ready)
+    assert len(want.samples) >= 10 and want.kept.all(), f"{what} (seed {SEED}): drops"
+    compare(got, want.records, what)
     assert not np.any(got["status"] & Status.OVERFLOW), f"seed {SEED}"
 
 
+def overflow_stimulus(header, ready):
+    """Waves for the overflow scenario: samples while the reader stalls, illegal
+    transitions on some of the dropped samples, and a start offset at which some sample
+    meets the holding register in the very clock its record moves on (kept: a needless
+    drop there would show)."""
+    for start in range(4, 60):
+        waves = waves_from(CountStream(np.full((120, N), 4), 40), start=start)
+        for i in range(N):
+            for k in (40, 120, 200, 300):
+                waves[i] = waves[i].with_illegal(k + 3 * i)
+        n_cycles = int(waves[0].cycle[-1]) + LAT + 8
+        s = expected_buffered(header, waves, n_cycles, ready)
+        dropped_qep = s.samples["status"][~s.kept] & int(Status.QEP_ERROR)
+        if np.any(s.kept & s.held_full) and np.any(dropped_qep):
+            return waves
+    raise AssertionError(f"seed {SEED}: no start offset covers a sample at a move")
+
+
 @cocotb.test()
-async def test_overflow_is_counted_and_flagged(dut):
-    tb = TB(dut)
-    await tb.reset()
-    header = session(4)
+async def test_overflow_drops_what_the_golden_buffer_model_drops(dut):
     # ready low for long stretches while samples keep coming: the buffer fills (its
-    # whole records plus the held one), then samples are dropped; illegal transitions
-    # during the drops must reach the next record written
-    pause = (bool(x) for x in itertools.cycle([True] * 3000 + [False] * 400))
-    waves = waves_from(CountStream(np.full((120, N), 4), 40))
-    for i in range(N):
-        for k in (40, 120, 200, 300):
-            waves[i] = waves[i].with_illegal(k + 3 * i)
-    got = await tb.session(header, waves, pause=pause)
-    want = expected(header, waves, tb.n_cycles)
-    idx = got["sample_index"].astype(np.int64)
-    capacity = 1024 // header.record.size + 1
-    assert len(got) < len(want) and np.all(np.diff(idx) >= 1), f"seed {SEED}"
-    assert idx[:capacity].tolist() == list(range(capacity)) and idx[capacity] > capacity, (
-        f"seed {SEED}: the first drop should come after {capacity} records: {idx[:30]}")
-    assert int(dut.overflow_count.value) == len(want) - len(got), f"seed {SEED}"
-    # each kept record: its own fields, OVERFLOW after a gap, and the QEP errors of the
-    # samples dropped since the previous record
-    keep = want[idx].copy()
-    prev = np.concatenate([[-1], idx[:-1]])
-    qep = (want["status"] & int(Status.QEP_ERROR)) != 0
-    for k, (a, b) in enumerate(zip(prev.tolist(), idx.tolist(), strict=True)):
-        if b - a > 1:
-            keep["status"][k] |= int(Status.OVERFLOW)
-            if qep[a + 1 : b].any():
-                keep["status"][k] |= int(Status.QEP_ERROR)
-    compare(got, keep, "overflow")
+    # whole records plus the held one), then samples are dropped; which ones, and the
+    # OVERFLOW, QEP_ERROR and imu_fresh the next kept record carries, is the golden
+    # model's RecordBuffer for the same ready pattern
+    what = "overflow"
+    header = session(4)
+    ready = np.resize(np.array([False] * 3000 + [True] * 400), 120 * 40 + 8000)
+    waves = overflow_stimulus(header, ready)
+    imu = ImuStream(np.arange(500, 4700, 450), np.arange(10.0), np.zeros(10), np.zeros(10),
+                    np.arange(10) + 1)
+    tb = testbench(dut, what)
+    await tb.reset()
+    got = await tb.session(header, waves, ready=ready, imu=imu)
+    want = expected_buffered(header, waves, tb.n_cycles, ready, imu=imu)
+    kept = got["sample_index"].astype(np.int64)
+    assert kept.tolist() == np.flatnonzero(want.kept).tolist(), (
+        f"{what} (seed {SEED}): kept samples {kept.tolist()}, golden "
+        f"{np.flatnonzero(want.kept).tolist()}")
+    compare(got, want.records, what)
+    assert tb.status("overflow_count") == want.overflow_count > 0, f"seed {SEED}"
+    assert tb.status("sample_count") == len(want.samples), f"seed {SEED}"
+    capacity = golden.RecordBuffer(header.record.size, BUFFER_BYTES).capacity
+    assert kept[:capacity].tolist() == list(range(capacity)) and kept[capacity] > capacity, (
+        f"seed {SEED}: the first drop should come after {capacity} records: {kept[:30]}")
     assert np.any(got["status"] & Status.OVERFLOW), f"seed {SEED}"
-    dropped_qep = [qep[a + 1 : b].any() for a, b in zip(prev, idx, strict=True) if b - a > 1]
-    assert any(dropped_qep), f"seed {SEED}: no QEP error fell on a dropped sample"
 
 
 @cocotb.test()
@@ -398,31 +354,30 @@ async def test_sessions_never_mix(dut):
     # session 1 ends with its records still buffered (the reader stalls); an arm then is
     # refused; once drained, session 2 starts clean: no records, IMU packet or QEP
     # flags of session 1
-    tb = TB(dut)
+    tb = testbench(dut, "sessions never mix")
     await tb.reset()
     first = session(8)
     waves1 = waves_from(CountStream(np.full((30, N), 4), 48))
     waves1[0] = waves1[0].with_illegal(20)
     imu1 = ImuStream(np.array([100, 400]), np.array([10.0, 11.0]), np.array([1.0, 2.0]),
                      np.array([30.0, 31.0]), np.array([7, 8]))
-    hold = [True]
-    sink = await tb.start(first, waves1, pause=iter(lambda: hold[0], None), imu=imu1)
+    await tb.start(first, waves1, imu=imu1)
+    tb.records.set_pause_generator(itertools.repeat(True))  # the reader stalls
     await tb.play_done()
     await tb.stop()
-    assert dut.busy.value, f"seed {SEED}: nothing buffered"
+    assert tb.status("busy"), f"seed {SEED}: nothing buffered"
     await RisingEdge(dut.clk)
-    dut.arm.value = 1
+    tb.control(arm=1)
     await RisingEdge(dut.clk)
-    dut.arm.value = 0
+    tb.control(arm=0)
     await ReadOnly()
-    assert not dut.armed.value, f"seed {SEED}: arm accepted while busy"
+    assert not tb.status("armed"), f"seed {SEED}: arm accepted while busy"
     await RisingEdge(dut.clk)
-    hold[0] = False
-    await tb.drain(sink, first)
-    got1 = np.frombuffer(bytes(sink.data), first.record.dtype)
+    tb.records.clear_pause_generator()
+    got1 = await tb.collect(first)
     compare(got1, expected(first, waves1, tb.n_cycles, imu1), "session 1")
     second = session(11)
     waves2 = waves_from(CountStream(rng(9).integers(0, 6, (40, N)), 48))
     got2 = await tb.session(second, waves2)
     compare(got2, expected(second, waves2, tb.n_cycles), "session 2")
-    assert int(dut.qep_error_flags.value) == 0, f"seed {SEED}"
+    assert tb.status("qep_error_flags") == 0, f"seed {SEED}"

@@ -23,6 +23,21 @@ def test_export_writes_verilog_and_ports(tmp_path, capsys):
         assert by_name["enc_a"] == {"name": "enc_a", "direction": "input", "width": n}
         assert by_name["records__payload"]["direction"] == "output"
         assert by_name["records__ready"]["direction"] == "input"
+        assert by_name["records__payload"]["fields"] == [
+            {"name": "data", "offset": 0, "width": 8}, {"name": "last", "offset": 8, "width": 1},
+            {"name": "end", "offset": 9, "width": 1}]
+        assert [f["name"] for f in by_name["imu__payload"]["fields"]] == [
+            "roll", "pitch", "yaw", "counter"]
+        assert by_name["imu__payload"]["width"] == 112
+        assert by_name["imu__ready"]["direction"] == "output"
+        assert by_name["control__sd"] == {"name": "control__sd", "direction": "input",
+                                          "width": 19}
+        assert by_name["status__qep_error_counts"]["width"] == 16 * n
+        assert {p["name"] for p in ports["ports"]} >= {
+            f"control__{m}" for m in ("arm", "stop", "sd", "enable_mask", "filter_cycles",
+                                      "imu_timeout")} | {
+            f"status__{m}" for m in ("armed", "busy", "sample_count", "overflow_count",
+                                     "records_written", "qep_error_flags")}
         for p in ports["ports"]:  # every listed port is a port of the Verilog module
             assert f"{p['direction']} " in text and p["name"] in text
 

@@ -10,6 +10,7 @@ from amaranth.sim import Simulator
 
 from odoscope.host.format import Status, record_layout
 from odoscope.rtl.record_builder import RecordBuilder
+from odoscope.sim import golden
 
 N = 3
 STALE = int(Status.IMU_STALE)
@@ -19,21 +20,25 @@ def f32_bits(x: float) -> int:
     return int(np.float32(x).view(np.uint32))
 
 
-def simulate(events, n_cycles, ready=lambda t: True, buffer_records=16, imu_timeout=5):
+def simulate(events, n_cycles, ready=lambda t: True, buffer_records=16, imu_timeout=5,
+             buffer_bytes=None):
     """``events[t]``: dict of inputs for clock t (``sample``, ``reverse``, ``mask``,
-    ``long`` (list), ``qep``, ``imu`` (roll, pitch, yaw, counter), ``arm``); returns the
-    records received and the builder's counters at the end, with ``busy`` and ``valid``
-    per clock."""
+    ``long`` (list), ``qep``, ``imu`` (roll, pitch, yaw, counter), ``arm``, ``stop``);
+    returns the records received and the builder's counters at the end, with ``busy``
+    and ``valid`` per clock and every beat taken as (clock, data, last, end)."""
     record_bytes = record_layout(N).size
-    dut = RecordBuilder(N, buffer_bytes=buffer_records * record_bytes + 4 * (record_bytes // 8))
+    if buffer_bytes is None:
+        buffer_bytes = buffer_records * record_bytes + 4 * (record_bytes // 8)
+    dut = RecordBuilder(N, buffer_bytes=buffer_bytes)
     out = bytearray()
-    final = {"busy": [], "valid": []}
+    final = {"busy": [], "valid": [], "beats": []}
 
     async def tb(ctx):
         ctx.set(dut.imu_timeout, imu_timeout)
         for t in range(n_cycles):
             e = events.get(t, {})
             ctx.set(dut.arm, e.get("arm", 0))
+            ctx.set(dut.stop, e.get("stop", 0))
             ctx.set(dut.sample, e.get("sample", 0))
             ctx.set(dut.reverse, e.get("reverse", 0))
             ctx.set(dut.mask, e.get("mask", 0))
@@ -41,18 +46,21 @@ def simulate(events, n_cycles, ready=lambda t: True, buffer_records=16, imu_time
                 ctx.set(dut.long_next[i], v)
             ctx.set(dut.qep_error, e.get("qep", 0))
             imu = e.get("imu")
-            ctx.set(dut.imu_valid, imu is not None)
+            ctx.set(dut.imu.valid, imu is not None)
             if imu is not None:
-                ctx.set(dut.imu_roll, f32_bits(imu[0]))
-                ctx.set(dut.imu_pitch, f32_bits(imu[1]))
-                ctx.set(dut.imu_yaw, f32_bits(imu[2]))
-                ctx.set(dut.imu_counter, imu[3])
+                ctx.set(dut.imu.payload, {"roll": f32_bits(imu[0]), "pitch": f32_bits(imu[1]),
+                                          "yaw": f32_bits(imu[2]), "counter": imu[3]})
             r = ready(t)
             ctx.set(dut.records.ready, r)
-            if r and ctx.get(dut.records.valid):
-                out.append(ctx.get(dut.records.payload))
+            valid = ctx.get(dut.records.valid)
+            if r and valid:
+                beat = ctx.get(dut.records.payload)
+                final["beats"].append((t, beat.data, beat.last, beat.end))
+                if not beat.end:
+                    out.append(beat.data)
             final["busy"].append(ctx.get(dut.busy))
-            final["valid"].append(ctx.get(dut.records.valid))
+            final["valid"].append(valid)
+            assert ctx.get(dut.imu.ready)
             await ctx.tick()
         for name in ("sample_count", "overflow_count", "records_written"):
             final[name] = ctx.get(getattr(dut, name))
@@ -166,9 +174,17 @@ def test_slow_reader_without_overflow_loses_nothing():
 
 
 def test_parameters_are_checked(refused):
-    message = "buffer_bytes must be a multiple of 4 that holds at least one record (48 bytes)"
-    refused(lambda: RecordBuilder(3, buffer_bytes=44), message)
-    refused(lambda: RecordBuilder(3, buffer_bytes=50), message)
+    for bad in (44, 50, 65540, 48.0, "1024", True):
+        refused(lambda bad=bad: RecordBuilder(3, buffer_bytes=bad),
+                f"buffer_bytes must be a multiple of 4 in 48..65536 (at least one record), "
+                f"not {bad!r}")
+    for bad in (0, 17, 3.0):
+        refused(lambda bad=bad: RecordBuilder(bad),
+                f"n_odometers must be an integer in 1..16, not {bad!r}")
+    refused(lambda: RecordBuilder(3, timeout_width=0),
+            "timeout_width must be an integer in 1..32, not 0")
+    refused(lambda: RecordBuilder(3, timeout_width=33),
+            "timeout_width must be an integer in 1..32, not 33")
 
 
 def test_a_dropped_sample_passes_its_qep_error_and_imu_packet_on():
@@ -202,3 +218,103 @@ def test_busy_while_a_record_is_on_its_way_out():
     assert not any(busy[:11]) and all(busy[11 : last_byte + 1])
     assert not any(busy[last_byte + 1 :])
     assert last_byte == 50 + record_layout(N).size - 1
+
+
+def framing(beats, record_bytes):
+    """Check the record stream's framing: ``last`` on the final byte of each record only,
+    at most one end beat, the very last, with ``data`` and ``last`` 0. Returns the clock
+    of the end beat (None without one)."""
+    data = [b for b in beats if not b[3]]
+    assert [b[2] for b in data] == [int(k % record_bytes == record_bytes - 1)
+                                    for k in range(len(data))]
+    ends = [k for k, b in enumerate(beats) if b[3]]
+    assert len(ends) <= 1
+    if not ends:
+        return None
+    assert ends[0] == len(beats) - 1 and beats[-1][1:3] == (0, 0)
+    return beats[-1][0]
+
+
+def test_last_marks_each_records_final_byte_and_the_end_beat_follows_stop():
+    r = np.random.default_rng(3)
+    events = {0: {"arm": 1}}
+    for k in range(8):
+        events[5 + 30 * k] = sample(long=(k, k, k))
+    events[5 + 30 * 7] = {"stop": 1, **sample(long=(7, 7, 7))}  # a sample in the stop clock
+    stall = r.random(2000) < 0.6
+    rec, final = simulate(events, 2000, ready=lambda t: not stall[t])
+    assert rec["sample_index"].tolist() == list(range(8))
+    end = framing(final["beats"], record_layout(N).size)
+    last_data = final["beats"][-2][0]
+    assert end is not None and end > last_data
+    busy = final["busy"]
+    assert all(busy[6 : end + 1]) and not any(busy[end + 1 :])
+    assert not any(final["valid"][end + 1 :])
+
+
+def test_the_end_beat_waits_for_every_buffered_record():
+    # the reader stalls until clock 600: the end beat comes only after the last record
+    events = {0: {"arm": 1}, 10: sample(), 11: sample(), 40: sample(), 41: {"stop": 1}}
+    rec, final = simulate(events, 1000, ready=lambda t: t >= 600)
+    assert len(rec) == 3
+    end = framing(final["beats"], record_layout(N).size)
+    assert end == 600 + 3 * record_layout(N).size
+    assert final["busy"][end] and not final["busy"][end + 1]
+
+
+def test_a_session_without_records_still_ends_with_its_end_beat():
+    events = {0: {"arm": 1}, 20: {"stop": 1}}
+    rec, final = simulate(events, 100, ready=lambda t: t >= 50)
+    assert len(rec) == 0
+    assert final["beats"] == [(50, 0, 0, 1)]
+    assert not any(final["busy"][:21]) and all(final["busy"][21:51])
+    assert not any(final["busy"][51:])
+
+
+def expected_kept(sample_cycles, qep_cycles, kept):
+    """Indices, OVERFLOW and QEP_ERROR of the kept records, derived from ``kept``."""
+    idx = np.flatnonzero(kept)
+    prev = np.concatenate([[-1], idx[:-1]])
+    overflow = (idx - prev) > 1
+    t = np.asarray(sample_cycles)
+    since = np.concatenate([[0], t[idx[:-1]]])
+    qep = np.array([any(a < c <= b for c in qep_cycles) for a, b in zip(since, t[idx],
+                                                                      strict=True)])
+    return idx, overflow, qep
+
+
+@pytest.mark.parametrize("seed", range(8))
+def test_the_golden_buffer_model_keeps_exactly_what_the_builder_keeps(seed):
+    # dense samples, random back-pressure, small buffers: the clock-by-clock model of the
+    # holding register, mover, FIFO and serialiser must keep the same samples
+    r = np.random.default_rng(100 + seed)
+    record_bytes = record_layout(N).size
+    buffer_bytes = int(r.choice([record_bytes, 2 * record_bytes + 8, 4 * record_bytes]))
+    n_cycles = 3000
+    # sparse stretches and bursts of one sample per clock, where every move of the held
+    # record meets a sample
+    gaps = np.concatenate([r.choice([1, 2, 3, 5, 13, 30, 47, 48, 49, 60], 20), np.ones(150, int),
+                           r.choice([2, 5, 47, 48, 49], 20), np.ones(100, int)])
+    cycles = np.cumsum(gaps) + 2
+    cycles = cycles[cycles < n_cycles - 1500]
+    qep_cycles = sorted(int(c) for c in r.choice(np.arange(1, cycles[-1]), 25, replace=False))
+    p_stall = (0.0, 0.3, 0.6, 0.8)[seed % 4]
+    ready = r.random(n_cycles) >= p_stall
+    ready[cycles[-1] + 1 :] = True
+    events = {0: {"arm": 1}}
+    for k, t in enumerate(cycles.tolist()):
+        events[t] = sample(long=(k, -k, 2 * k))
+    for t in qep_cycles:
+        events.setdefault(t, {})["qep"] = 1
+    rec, final = simulate(events, n_cycles, ready=lambda t: bool(ready[t]),
+                          buffer_bytes=buffer_bytes)
+    kept, held_full = golden.RecordBuffer(record_bytes, buffer_bytes).run(cycles, ready)
+    idx, overflow, qep = expected_kept(cycles, qep_cycles, kept)
+    assert rec["sample_index"].tolist() == idx.tolist()
+    assert (((rec["status"] & int(Status.OVERFLOW)) != 0) == overflow).all()
+    assert (((rec["status"] & int(Status.QEP_ERROR)) != 0) == qep).all()
+    assert final["overflow_count"] == np.count_nonzero(~kept)
+    # the stimulus reaches the interesting cases: drops, and samples taken in the clock
+    # in which the held record moves on
+    assert np.any(~kept) and np.any(kept & held_full)
+    assert np.any(kept & ~held_full)
