@@ -438,10 +438,14 @@ class FlashManager(wiring.Component):
                     m.d.sync += r_count.eq(r_count + 1)
                     with m.If(nand.rdata.payload != ERASED):
                         m.d.sync += r_all_ff.eq(0)
-                read_done = (c_op != NandOp.READ) | (r_count == c_len)
-                m.d.comb += nand.result.ready.eq(read_done)
-                with m.If(nand.result.valid & read_done):
+                # the result follows the last byte read (or ends a READ early: timeout)
+                m.d.comb += nand.result.ready.eq(1)
+                with m.If(nand.result.valid):
                     m.d.sync += r_ok.eq(nand.result.payload.ok)
+                    # a read counts as erased only whole, intact and all FFh
+                    with m.If(~nand.result.payload.ok
+                              | ((c_op == NandOp.READ) & (r_count != c_len))):
+                        m.d.sync += r_all_ff.eq(0)
                     with m.Switch(ret):
                         for r, state in [
                             (_Return.SCAN_MARK0, "SCAN-MARK0"),

@@ -28,7 +28,7 @@ programmed again after a failure).
 
 from __future__ import annotations
 
-from amaranth.hdl import Cat, Module, Signal
+from amaranth.hdl import Cat, Module, Mux, Signal
 from amaranth.lib import crc, enum, stream, wiring
 from amaranth.lib.memory import Memory
 from amaranth.lib.wiring import In, Out
@@ -110,6 +110,7 @@ class PageBuffer(wiring.Component):
         s1_sel = Signal(_Sel)
         s1_head = Signal(8)
         copying = Signal()  # a sector's parity goes to the parity RAM
+        wait = Signal()  # (while copying) the sector's last byte enters the encoder
         copy_index = Signal(range(ECC_BYTES))
         p_waddr = Signal(range(ECC_SECTORS * ECC_BYTES))
 
@@ -120,7 +121,8 @@ class PageBuffer(wiring.Component):
             fire.eq(self.page.valid & self.page.ready),
             advance.eq(active & (~s1_valid | fire)),
             self.busy.eq(active | s1_valid | copying),
-            self.head_addr.eq(pos),
+            # held still outside the header: the header mux settles once
+            self.head_addr.eq(Mux(pos < head_len, pos, 0)),
             rd.addr.eq(Cat(pos[:11], buf)),
             rd.en.eq(advance),
             prd.addr.eq(pos - PARITY_START),
@@ -144,7 +146,7 @@ class PageBuffer(wiring.Component):
         with m.If(self.start):
             m.d.sync += [buf.eq(self.buf), head_len.eq(self.head_len),
                          body_end.eq(self.body_end), pos.eq(0), active.eq(1),
-                         s1_valid.eq(0), copying.eq(0), p_waddr.eq(0)]
+                         s1_valid.eq(0), copying.eq(0), wait.eq(0), p_waddr.eq(0)]
         with m.Elif(advance):
             m.d.sync += [s1_valid.eq(1), s1_pos.eq(pos), s1_sel.eq(sel),
                          s1_head.eq(self.head_data), pos.eq(pos + 1)]
@@ -166,19 +168,26 @@ class PageBuffer(wiring.Component):
                 m.d.comb += self.page.payload.eq(ERASED)
 
         # CRC of bytes 0..2043, BCH parity of each 512-byte sector, as they go out
+        # (the encoder takes each byte a clock after it went out: a register between the
+        # output mux and its XOR network)
         in_main = s1_pos < PAGE_DATA_SIZE
+        bch_data = Signal(8)
+        bch_valid = Signal()
+        m.d.sync += [bch_data.eq(self.page.payload), bch_valid.eq(fire & in_main & ~self.start)]
         m.d.comb += [
             crc32.start.eq(self.start),
             crc32.data.eq(self.page.payload),
             crc32.valid.eq(fire & (s1_pos < CRC_START)),
             bch.start.eq(self.start),
-            bch.data.eq(self.page.payload),
-            bch.valid.eq(fire & in_main),
+            bch.data.eq(bch_data),
+            bch.valid.eq(bch_valid & ~self.start),
         ]
         sector_end = fire & in_main & (s1_pos[:9] == ECC_SECTOR_SIZE - 1)
         with m.If(sector_end & ~self.start):
-            m.d.sync += [copying.eq(1), copy_index.eq(0)]
-        with m.If(copying & ~self.start):
+            m.d.sync += [wait.eq(1), copying.eq(1), copy_index.eq(0)]
+        with m.If(wait):
+            m.d.sync += wait.eq(0)
+        with m.If(copying & ~wait & ~self.start):
             m.d.comb += [
                 pwr.en.eq(1),
                 pwr.addr.eq(p_waddr),

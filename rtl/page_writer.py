@@ -49,8 +49,9 @@ from odoscope.host import format as fmt
 from .core_interface import CoreStatusSignature, check_int
 from .flash_manager import FlashManager
 from .layout import RECORD_BEAT, record_struct, session_header_struct, struct_from
-from .nand_interface import ROW_WIDTH, NandCommandSignature, NandInfoSignature
+from .nand_interface import NandCommandSignature, NandInfoSignature
 from .page_buffer import PageBuffer
+from .storage_interface import FlashAccessSignature, StorageStatusSignature
 
 __all__ = ["PageKind", "PageWriter"]
 
@@ -72,14 +73,12 @@ class PageWriter(wiring.Component):
     :class:`~odoscope.rtl.flash_manager.FlashManager`'s ``max_blocks``,
     ``max_pages_per_block``, ``scan_bytes``.
 
-    Ports: ``records`` (record stream in), ``arm`` (strobe), ``header`` (session header
-    fields), ``core`` (the core's status), ``imu_seen``; ``nand``, ``info`` (the NAND
-    controller's ports, user side); ``erase_all`` (strobe, taken outside a session),
-    ``read_row`` / ``read_data`` (page read-out); status: ``can_arm``, ``session``,
-    ``header_written``, ``session_id``, ``data_pages``, ``lost_records``,
-    ``session_flash_full``, ``program_failures`` and ``erase_failures`` (this
-    session's), and the flash manager's ``scanning``, ``ready``, ``failed``,
-    ``erasing``, ``flash_full``, ``bad_blocks``, ``pages_written``, ``append_row``.
+    Ports: ``records`` (record stream in), ``arm`` (strobe, taken while
+    ``status.can_arm``), ``header`` (session header fields), ``core`` (the core's
+    status: ``In(CoreStatusSignature)``), ``imu_seen``; ``nand``, ``info`` (the NAND
+    controller's command and info ports, user side); ``access``
+    (``In(FlashAccessSignature)``: erase-all, page read-out); ``status``
+    (``Out(StorageStatusSignature)``).
     """
 
     def __init__(self, n_odometers: int = 3, *, clock_hz: int = 50_000_000,
@@ -102,26 +101,8 @@ class PageWriter(wiring.Component):
             "imu_seen": In(1),
             "nand": In(NandCommandSignature()),
             "info": In(NandInfoSignature()),
-            "erase_all": In(1),
-            "read_row": In(stream.Signature(ROW_WIDTH)),
-            "read_data": Out(stream.Signature(8)),
-            "can_arm": Out(1),
-            "session": Out(1),
-            "header_written": Out(1),
-            "session_id": Out(32),
-            "data_pages": Out(32),
-            "lost_records": Out(32),
-            "session_flash_full": Out(1),
-            "program_failures": Out(16),
-            "erase_failures": Out(16),
-            "scanning": Out(1),
-            "ready": Out(1),
-            "failed": Out(1),
-            "erasing": Out(1),
-            "flash_full": Out(1),
-            "bad_blocks": Out(range(max_blocks + 1)),
-            "pages_written": Out(32),
-            "append_row": Out(ROW_WIDTH),
+            "access": In(FlashAccessSignature()),
+            "status": Out(StorageStatusSignature(max_blocks)),
         })
 
     def elaborate(self, platform) -> Module:
@@ -131,20 +112,21 @@ class PageWriter(wiring.Component):
         m.submodules.buffer = pbuf = PageBuffer()
         wiring.connect(m, wiring.flipped(self.nand), mgr.nand)
         wiring.connect(m, wiring.flipped(self.info), mgr.info)
-        wiring.connect(m, wiring.flipped(self.read_row), mgr.read_row)
-        wiring.connect(m, wiring.flipped(self.read_data), mgr.read_data)
+        wiring.connect(m, wiring.flipped(self.access.read_row), mgr.read_row)
+        wiring.connect(m, wiring.flipped(self.access.read_data), mgr.read_data)
         wiring.connect(m, pbuf.page, mgr.page)
+        st = self.status
         m.d.comb += [
-            self.scanning.eq(mgr.scanning),
-            self.ready.eq(mgr.ready),
-            self.failed.eq(mgr.failed),
-            self.erasing.eq(mgr.erasing),
-            self.flash_full.eq(mgr.flash_full),
-            self.bad_blocks.eq(mgr.bad_blocks),
-            self.pages_written.eq(mgr.pages_written),
-            self.append_row.eq(mgr.target_row),
-            mgr.erase_all.eq(self.erase_all & ~self.session),
-            self.can_arm.eq(~self.session & mgr.ready & ~mgr.erasing),
+            st.scanning.eq(mgr.scanning),
+            st.ready.eq(mgr.ready),
+            st.failed.eq(mgr.failed),
+            st.erasing.eq(mgr.erasing),
+            st.flash_full.eq(mgr.flash_full),
+            st.bad_blocks.eq(mgr.bad_blocks),
+            st.pages_written.eq(mgr.pages_written),
+            st.append_row.eq(mgr.target_row),
+            mgr.erase_all.eq(self.access.erase_all & ~st.session),
+            st.can_arm.eq(~st.session & mgr.ready & ~mgr.erasing),
         ]
 
         # per buffer: waiting for the flash, records, end of the written bytes, first
@@ -161,12 +143,12 @@ class PageWriter(wiring.Component):
         prog_buf = Signal()
         end_seen = Signal()  # the end beat was taken
         full = Signal()  # the flash had no room for a page of this session
-        m.d.comb += self.session_flash_full.eq(full)
+        m.d.comb += st.session_flash_full.eq(full)
 
         # records -> the fill buffer
         beat = self.records.payload
         other_free = ~queued.bit_select(~fill_buf, 1)
-        with m.If(self.session & ~end_seen & self.records.valid):
+        with m.If(st.session & ~end_seen & self.records.valid):
             with m.If(beat.end):
                 m.d.comb += self.records.ready.eq(1)
                 m.d.sync += end_seen.eq(1)
@@ -204,52 +186,52 @@ class PageWriter(wiring.Component):
                      mgr.prog_reserve.eq(req_kind == PageKind.END)]
         prog_count = Signal(range(rpp + 1))
         m.d.comb += prog_count.eq(Mux(prog_buf, count[1], count[0]))
-        with m.If(self.session & ~req_active):
-            with m.If(~self.header_written & ~full):
+        with m.If(st.session & ~req_active):
+            with m.If(~st.header_written & ~full):
                 m.d.sync += [req_active.eq(1), req_kind.eq(PageKind.HEADER)]
             with m.Elif(queued.bit_select(prog_buf, 1)):
                 with m.If(full):  # no room: the page's records are lost
-                    m.d.sync += [self.lost_records.eq(self.lost_records + prog_count),
+                    m.d.sync += [st.lost_records.eq(st.lost_records + prog_count),
                                  queued.bit_select(prog_buf, 1).eq(0), prog_buf.eq(~prog_buf)]
                 with m.Else():
                     m.d.sync += [req_active.eq(1), req_kind.eq(PageKind.DATA)]
             with m.Elif(end_seen):
-                with m.If(self.header_written):
+                with m.If(st.header_written):
                     m.d.sync += [req_active.eq(1), req_kind.eq(PageKind.END)]
                 with m.Else():
-                    m.d.sync += self.session.eq(0)
+                    m.d.sync += st.session.eq(0)
         with m.If(req_active & mgr.prog_done):
             m.d.sync += req_active.eq(0)
             with m.Switch(req_kind):
                 with m.Case(PageKind.HEADER):
                     with m.If(mgr.prog_ok):
-                        m.d.sync += [self.header_written.eq(1),
-                                     self.session_id.eq(mgr.target_row)]
+                        m.d.sync += [st.header_written.eq(1),
+                                     st.session_id.eq(mgr.target_row)]
                     with m.Else():
                         m.d.sync += full.eq(1)
                 with m.Case(PageKind.DATA):
                     m.d.sync += [queued.bit_select(prog_buf, 1).eq(0), prog_buf.eq(~prog_buf)]
                     with m.If(mgr.prog_ok):
-                        m.d.sync += self.data_pages.eq(self.data_pages + 1)
+                        m.d.sync += st.data_pages.eq(st.data_pages + 1)
                     with m.Else():
                         m.d.sync += [full.eq(1),
-                                     self.lost_records.eq(self.lost_records + prog_count)]
+                                     st.lost_records.eq(st.lost_records + prog_count)]
                 with m.Case(PageKind.END):
-                    m.d.sync += self.session.eq(0)
-        with m.If(self.session):
+                    m.d.sync += st.session.eq(0)
+        with m.If(st.session):
             with m.If(mgr.program_failed):
-                m.d.sync += self.program_failures.eq(self.program_failures + 1)
+                m.d.sync += st.program_failures.eq(st.program_failures + 1)
             with m.If(mgr.erase_failed):
-                m.d.sync += self.erase_failures.eq(self.erase_failures + 1)
+                m.d.sync += st.erase_failures.eq(st.erase_failures + 1)
 
         # arm: a new session (last, so it wins over everything above)
-        with m.If(self.arm & self.can_arm):
+        with m.If(self.arm & st.can_arm):
             m.d.sync += [
-                self.session.eq(1), self.header_written.eq(0), self.session_id.eq(0),
+                st.session.eq(1), st.header_written.eq(0), st.session_id.eq(0),
                 end_seen.eq(0), full.eq(0), queued.eq(0), fill_buf.eq(0), prog_buf.eq(0),
                 fill_count.eq(0), fill_ptr.eq(HEAD), req_active.eq(0),
-                self.data_pages.eq(0), self.lost_records.eq(0),
-                self.program_failures.eq(0), self.erase_failures.eq(0),
+                st.data_pages.eq(0), st.lost_records.eq(0),
+                st.program_failures.eq(0), st.erase_failures.eq(0),
             ]
 
         # the page buffer sends the page of the current request
@@ -274,8 +256,8 @@ class PageWriter(wiring.Component):
             dh.magic.eq(fmt.DATA_MAGIC),
             dh.format_version.eq(fmt.FORMAT_VERSION),
             dh.record_size.eq(rs),
-            dh.session_id.eq(self.session_id),
-            dh.page_seq.eq(self.data_pages),
+            dh.session_id.eq(st.session_id),
+            dh.page_seq.eq(st.data_pages),
             dh.first_sample.eq(Mux(prog_buf, first[1], first[0])),
             dh.record_count.eq(prog_count),
             dh.page_flags.eq(Mux(last_page.bit_select(prog_buf, 1), fmt.PAGE_FLAG_LAST, 0)),
@@ -312,17 +294,17 @@ class PageWriter(wiring.Component):
             se.magic.eq(fmt.SESSION_END_MAGIC),
             se.format_version.eq(fmt.FORMAT_VERSION),
             se.header_size.eq(fmt.SESSION_END.size),
-            se.session_id.eq(self.session_id),
-            se.data_pages.eq(self.data_pages),
+            se.session_id.eq(st.session_id),
+            se.data_pages.eq(st.data_pages),
             se.samples.eq(self.core.sample_count),
             se.records_written.eq(self.core.records_written),
             se.overflow_count.eq(self.core.overflow_count),
-            se.lost_records.eq(self.lost_records),
+            se.lost_records.eq(st.lost_records),
             se.end_flags.eq(flags),
             se.n_odometers.eq(self.n_odometers),
             se.reserved0.eq(0),
-            se.program_failures.eq(self.program_failures),
-            se.erase_failures.eq(self.erase_failures),
+            se.program_failures.eq(st.program_failures),
+            se.erase_failures.eq(st.erase_failures),
             se.bad_blocks.eq(mgr.bad_blocks),
             se.reserved1.eq(0),
         ]

@@ -176,7 +176,8 @@ class FakeFlash:
         s = self.s
         ready = self.t >= self.info_delay
         ctx.set(dut.info.ready, ready)
-        ctx.set(dut.info.page_size, fmt.PAGE_DATA_SIZE)
+        ctx.set(dut.info.page_size, getattr(self, "drive_override", {}).get(
+            "page_size", fmt.PAGE_DATA_SIZE))
         ctx.set(dut.info.spare_size, fmt.PAGE_SPARE_SIZE)
         ctx.set(dut.info.pages_per_block, self.pages_per_block)
         ctx.set(dut.info.blocks, self.blocks)
@@ -272,7 +273,7 @@ class Source:
                 if not step[1](ctx, dut, env):
                     return
             elif kind == "arm":
-                if not ctx.get(dut.can_arm):
+                if not ctx.get(dut.status.can_arm):
                     return
                 ctx.set(dut.header.as_value(), step[1])
                 env["arm"] = True
@@ -293,7 +294,7 @@ class Source:
 
 
 def run(flash: FakeFlash, script, *, max_cycles=400_000, core=None, imu_seen=0,
-        writer_kw=None, read_ready=lambda t: True, trace=None, pace=1):
+        writer_kw=None, read_ready=lambda t: True, trace=None, pace=1, expect_done=True):
     """Run the writer until the script is done and the writer is idle. Returns the
     writer's final status, the bytes read out, and per clock what ``trace`` asked."""
     dut = PageWriter(N, clock_hz=CLOCK_HZ, **(writer_kw or {}))
@@ -305,10 +306,11 @@ def run(flash: FakeFlash, script, *, max_cycles=400_000, core=None, imu_seen=0,
     rec_valid, rec_ready = dut.records.valid, dut.records.ready
     rec_data, rec_last, rec_end = (dut.records.payload.data, dut.records.payload.last,
                                    dut.records.payload.end)
-    arm, erase_all = dut.arm, dut.erase_all
-    rrow_valid, rrow_ready, rrow = dut.read_row.valid, dut.read_row.ready, dut.read_row.payload
-    rd_valid, rd_ready, rd_data = dut.read_data.valid, dut.read_data.ready, dut.read_data.payload
-    session_, scanning, erasing = dut.session, dut.scanning, dut.erasing
+    acc, st = dut.access, dut.status
+    arm, erase_all = dut.arm, acc.erase_all
+    rrow_valid, rrow_ready, rrow = acc.read_row.valid, acc.read_row.ready, acc.read_row.payload
+    rd_valid, rd_ready, rd_data = acc.read_data.valid, acc.read_data.ready, acc.read_data.payload
+    session_, scanning, erasing = st.session, st.scanning, st.erasing
 
     async def tb(ctx_):
         ctx = Pins(ctx_)
@@ -359,11 +361,12 @@ def run(flash: FakeFlash, script, *, max_cycles=400_000, core=None, imu_seen=0,
             if idle_for > 50:
                 break
         else:
-            raise AssertionError(f"not done after {max_cycles} clocks: {src.script[:1]}")
+            if expect_done:
+                raise AssertionError(f"not done after {max_cycles} clocks: {src.script[:1]}")
         for name in ("data_pages", "lost_records", "program_failures", "erase_failures",
                      "bad_blocks", "pages_written", "append_row", "flash_full", "session_id",
                      "session_flash_full", "failed", "ready"):
-            result[name] = ctx.get(getattr(dut, name))
+            result[name] = ctx.get(getattr(st, name))
 
     sim = Simulator(dut)
     sim.add_clock(1e-6)
@@ -569,6 +572,129 @@ def test_failures_one_after_the_other_lose_nothing():
     flash.mem[8, 2048] = 0xFF
     assert_session(flash, [0, 1, 2, 3, 12, 13], header, records,
                    dict(data_pages=4, erase_failures=1, program_failures=1, bad_blocks=2))
+
+
+def test_flash_full_keeps_the_last_page_for_the_end_page_and_counts_the_rest_lost():
+    flash = FakeFlash(blocks=2)  # 8 pages: header, 6 data pages, the end page
+    header = make_header()
+    records = make_records(7 * RPP + 5, seed=8)
+    res, _ = run(flash, session(header, records), core={"records_written": len(records)})
+    end = dict(data_pages=6, records_written=len(records), lost_records=RPP + 5,
+               end_flags=int(fmt.EndFlag.FLASH_FULL))
+    h = dataclasses.replace(header, session_id=0)
+    pages = data_pages(h, records[: 6 * RPP])
+    pages[-1] = with_ecc(golden.pages(h, records[: 6 * RPP], last=False)[-1])
+    expected = [header_page(h), *pages, end_page(0, **end)]
+    for row, page in enumerate(expected):
+        assert_page(flash, row, page, f"row {row}")
+    assert [e[1] for e in flash.ops(NandOp.ERASE)] == [0, 4]
+    assert res["flash_full"] and res["session_flash_full"] and res["lost_records"] == RPP + 5
+
+    # a session on the full flash writes nothing and loses every record
+    before = flash.mem.copy()
+    flash2 = FakeFlash(blocks=2)
+    flash2.mem[:] = before
+    res2, _ = run(flash2, session(header, records[:RPP + 1]))
+    assert np.array_equal(flash2.mem, before)
+    assert not flash2.ops(NandOp.ERASE, NandOp.PROGRAM)
+    assert res2["lost_records"] == RPP + 1 and res2["session_flash_full"]
+
+
+def written_flash(rows: dict[int, np.ndarray], **kw) -> FakeFlash:
+    flash = FakeFlash(**kw)
+    for row, page in rows.items():
+        flash.mem[row] = page
+    return flash
+
+
+@pytest.mark.parametrize(("used", "append"), [(5, 5), (8, 8), (0, 0), (6, 6)])
+def test_a_new_session_appends_after_the_pages_already_written(used, append):
+    # rows 0..used-1 hold an earlier session; a page torn by a power cut (programmed
+    # partly, its first bytes still FFh) is written and skipped
+    header = make_header()
+    old = {r: header_page(dataclasses.replace(header, session_id=r)) for r in range(used)}
+    if used == 6:
+        torn = np.full(PAGE, 0xFF, np.uint8)
+        torn[1000:1010] = 0x12
+        old[5] = torn
+    flash = written_flash(old)
+    before = flash.mem.copy()
+    records = make_records(RPP + 2, seed=10)
+    res, _ = run(flash, session(header, records))
+    start = append
+    rows = [start + k for k in range(4)]
+    assert_session(flash, rows, header, records, dict(data_pages=2))
+    assert np.array_equal(flash.mem[:start], before[:start])
+    erases = [e[1] for e in flash.ops(NandOp.ERASE)]
+    assert all(r >= start and r % 4 == 0 for r in erases), erases
+    assert res["session_id"] == start
+
+
+def test_the_scan_reads_the_marks_of_pages_0_and_1_and_page_0_of_good_blocks():
+    flash = FakeFlash(factory_bad={1: 0, 4: 1}, blocks=6)
+    res, _ = run(flash, [])
+    reads = [e[1:4] for e in flash.ops(NandOp.READ)]
+    expected = []
+    for b in range(6):
+        expected.append((4 * b, 2048, 1))
+        if b != 1:
+            expected.append((4 * b + 1, 2048, 1))
+        if b not in (1, 4):
+            expected.append((4 * b, 0, 4))
+    assert reads == expected
+    assert not flash.ops(NandOp.ERASE, NandOp.PROGRAM)
+    assert res["bad_blocks"] == 2 and res["append_row"] == 0 and res["ready"]
+
+
+def test_erase_all_erases_every_good_block_and_starts_again_at_row_0():
+    header = make_header()
+    old = {r: header_page(dataclasses.replace(header, session_id=r)) for r in range(11)}
+    old[21] = old[0]  # in the block whose erase fails
+    flash = written_flash(old, factory_bad={3: 0}, fail_erase={5})
+    records = make_records(3, seed=11)
+    script = [("erase_all",), ("wait", lambda ctx, dut, env: not ctx.get(dut.status.erasing)),
+              *session(header, records)]
+    res, _ = run(flash, script)
+    erases = [e[1] for e in flash.ops(NandOp.ERASE)]
+    assert erases[:7] == [0, 4, 8, 16, 20, 24, 28]  # not the bad block 3; 5 fails
+    assert flash.page(20)[2048] == 0x00 and np.array_equal(flash.page(21), old[0])
+    assert_session(flash, [0, 1, 2], header, records, dict(data_pages=1, bad_blocks=2))
+    assert erased(flash, [r for r in range(3, 32) if r not in (12, 20, 21)])
+    assert res["bad_blocks"] == 2
+
+
+def test_erase_all_is_ignored_during_a_session():
+    header = make_header()
+    flash = FakeFlash()
+    records = make_records(RPP + 1, seed=12)
+    script = [("arm", header_port_value(header)), ("records", records[:3]), ("erase_all",),
+              ("records", records[3:]), ("end",)]
+    run(flash, script)
+    assert [e[1] for e in flash.ops(NandOp.ERASE)] == [0]
+    assert_session(flash, [0, 1, 2, 3], header, records, dict(data_pages=2))
+
+
+def test_a_page_is_read_out_whole_with_its_spare_area():
+    rng = np.random.default_rng(13)
+    page = rng.integers(0, 256, PAGE, dtype=np.uint8)
+    flash = written_flash({9: page})
+    pattern = rng.random(100_000) < 0.6
+    res, _ = run(flash, [("read", 9)], read_ready=lambda t: bool(pattern[t]))
+    assert res["read"] == page.tolist()
+    assert flash.ops(NandOp.READ)[-1][1:4] == (9, 0, PAGE)
+
+
+@pytest.mark.parametrize("field", ["page_size", "pages_per_block"])
+def test_an_unsupported_geometry_leaves_the_flash_alone(field):
+    flash = FakeFlash()
+    if field == "page_size":
+        flash.drive_override = {"page_size": 4096}
+    else:
+        flash.pages_per_block = 1
+    res, _ = run(flash, session(make_header(), make_records(2)), max_cycles=3000,
+                 expect_done=False)
+    assert res["failed"] and not res["ready"]
+    assert flash.log == []
 
 
 def test_parameters_are_checked(refused):
