@@ -23,11 +23,13 @@ from __future__ import annotations
 
 import dataclasses
 import enum
+import math
 from dataclasses import dataclass
 
 import numpy as np
 
 __all__ = [
+    "CRC_SIZE",
     "DATA_MAGIC",
     "DATA_PAGE_HEADER",
     "ECC_BYTES",
@@ -37,12 +39,15 @@ __all__ = [
     "ECC_SECTORS",
     "ECC_SECTOR_SIZE",
     "ECC_T",
+    "ERASED",
     "FORMAT_VERSION",
+    "HEADER_RANGES",
     "IMU_SAMPLE",
     "MAX_ODOMETERS",
     "MT29F4G08ABADA",
     "PAGES_PER_BLOCK",
     "PAGE_DATA_SIZE",
+    "PAGE_FLAG_LAST",
     "PAGE_SIZE",
     "PAGE_SPARE_SIZE",
     "SESSION_END",
@@ -55,9 +60,11 @@ __all__ = [
     "FormatError",
     "Layout",
     "NandGeometry",
+    "SessionEnd",
     "SessionHeader",
     "Status",
     "format_markdown",
+    "odometers_for_record_size",
     "record_layout",
     "records_per_page",
 ]
@@ -223,7 +230,8 @@ SESSION_HEADER = Layout(
         Field("magic", "u32", doc="'ODOS' (0x534F444F)"),
         Field("format_version", "u16", doc=f"{FORMAT_VERSION}"),
         Field("header_size", "u16", doc="bytes of this header"),
-        Field("session_id", "u32", doc="chosen by the host at arm; repeated in every data page"),
+        Field("session_id", "u32", doc="row (page) address of this header page, written by "
+              "the logger; repeated in every page of the session"),
         Field("firmware_id", "u32", doc="gateware build identifier"),
         Field("clock_hz", "u32", doc="system clock frequency; unit of record timestamps"),
         Field("n_odometers", "u8", doc="odometers in every record (1..16)"),
@@ -385,12 +393,56 @@ def _fixed_record_size() -> int:
     return record_layout(1).size - 4
 
 
-def _n_odometers_from_record_size(record_size: int) -> int | None:
+def odometers_for_record_size(record_size: int) -> int | None:
+    """The odometer count whose record is ``record_size`` bytes, or None if there is none
+    (the size is not ``36 + 4 N`` for N in 1..16)."""
     extra = record_size - _fixed_record_size()
     if extra <= 0 or extra % 4:
         return None
     n = extra // 4
     return n if 1 <= n <= MAX_ODOMETERS else None
+
+
+_n_odometers_from_record_size = odometers_for_record_size
+
+U32_MAX = 2**32 - 1
+
+
+def _finite(name: str, value: float, low: float | None = None, *, above: bool = False,
+            high: float | None = None) -> float:
+    """``value`` as a float, or ValueError naming ``name`` when it is not finite or out of
+    range (``above``: strictly greater than ``low``)."""
+    v = float(value)
+    if not math.isfinite(v):
+        raise ValueError(f"{name} must be a finite number, not {v!r}")
+    if low is not None and (v <= low if above else v < low):
+        rel = ">" if above else ">="
+        raise ValueError(f"{name} must be {rel} {low:g}, not {v:g}")
+    if high is not None and v > high:
+        raise ValueError(f"{name} must be <= {high:g}, not {v:g}")
+    return v
+
+
+def _integer(name: str, value: int, low: int, high: int, unit: str = "") -> int:
+    v = int(value)
+    if not low <= v <= high:
+        raise ValueError(f"{name} must be in {low}..{high}{unit}, not {v}")
+    return v
+
+
+#: Ranges the header values must be in; a header page outside them is rejected with a
+#: message naming the field (docs/format.md).
+HEADER_RANGES = {
+    "n_odometers": "1..16",
+    "sampling_distance": "1..2^31-1 counts",
+    "clock_hz": "1..2^32-1 Hz",
+    "enable_mask": "bits of existing odometers only (0..2^N-1)",
+    "counts_per_m": "finite, > 0",
+    "angle_deg": "finite",
+    "odometer_radius_m": "finite, > 0",
+    "pipe_outer_diameter_m": "finite, >= 0",
+    "record_size / records_per_page": "those of N odometers",
+}
 
 
 @dataclass(frozen=True)
@@ -421,12 +473,24 @@ class SessionHeader:
         if not 1 <= self.sampling_distance < 2**31:
             raise ValueError(f"sampling_distance must be a positive count, not "
                              f"{self.sampling_distance}")
-        if any(c <= 0 for c in self.counts_per_m):
-            raise ValueError("counts_per_m must be positive")
+        set_ = object.__setattr__
+        set_(self, "counts_per_m", tuple(_finite(f"counts_per_m[{i}]", c, 0.0, above=True)
+                                         for i, c in enumerate(self.counts_per_m)))
+        set_(self, "angle_deg", tuple(_finite(f"angle_deg[{i}]", a)
+                                      for i, a in enumerate(self.angle_deg)))
+        set_(self, "odometer_radius_m",
+             _finite("odometer_radius_m", self.odometer_radius_m, 0.0, above=True))
+        set_(self, "pipe_outer_diameter_m",
+             _finite("pipe_outer_diameter_m", self.pipe_outer_diameter_m, 0.0))
+        set_(self, "clock_hz", _integer("clock_hz", self.clock_hz, 1, U32_MAX, " Hz"))
         if self.enable_mask is None:
-            object.__setattr__(self, "enable_mask", (1 << n) - 1)
-        object.__setattr__(self, "counts_per_m", tuple(float(c) for c in self.counts_per_m))
-        object.__setattr__(self, "angle_deg", tuple(float(a) for a in self.angle_deg))
+            set_(self, "enable_mask", (1 << n) - 1)
+        elif not 0 <= self.enable_mask < 1 << n:
+            raise ValueError(f"enable_mask 0x{self.enable_mask:X} has bits beyond the {n} "
+                             f"odometers (0..0x{(1 << n) - 1:X})")
+        set_(self, "session_id", _integer("session_id", self.session_id, 0, U32_MAX))
+        set_(self, "firmware_id", _integer("firmware_id", self.firmware_id, 0, U32_MAX))
+        set_(self, "format_version", _integer("format_version", self.format_version, 0, 0xFFFF))
 
     @property
     def record(self) -> Layout:
@@ -464,11 +528,24 @@ class SessionHeader:
 
     @classmethod
     def unpack(cls, raw: np.ndarray) -> SessionHeader:
+        """The header of a ``SESSION_HEADER`` element as read from a page. Raises
+        :class:`FormatError` naming the field when a value is out of its range
+        (:data:`HEADER_RANGES`) or the sizes disagree with the odometer count."""
         n = int(raw["n_odometers"])
         if not 1 <= n <= MAX_ODOMETERS:
             raise FormatError(f"session header: n_odometers {n} is outside 1..{MAX_ODOMETERS}")
         if int(raw["sampling_distance"]) < 1:
             raise FormatError("session header: sampling distance is 0")
+        if int(raw["header_size"]) != SESSION_HEADER.size:
+            raise FormatError(f"session header: header_size {int(raw['header_size'])} is not "
+                              f"{SESSION_HEADER.size}")
+        rs = record_layout(n).size
+        if int(raw["record_size"]) != rs:
+            raise FormatError(f"session header: record_size {int(raw['record_size'])} does not "
+                              f"match n_odometers {n} ({rs})")
+        if int(raw["records_per_page"]) != records_per_page(rs):
+            raise FormatError(f"session header: records_per_page {int(raw['records_per_page'])}"
+                              f" does not match record_size {rs} ({records_per_page(rs)})")
         try:
             return cls(
                 n_odometers=n,
@@ -487,6 +564,100 @@ class SessionHeader:
             raise FormatError(f"session header: {e}") from None
 
 
+@dataclass(frozen=True)
+class SessionEnd:
+    """The session's final counters, as the session-end page holds them
+    (:data:`SESSION_END`, written at stop after the last data page).
+
+    ``qep_error_counts`` holds one value per odometer (saturating at 65535).
+    """
+
+    session_id: int
+    n_odometers: int
+    data_pages: int
+    samples: int
+    records_written: int
+    overflow_count: int = 0
+    lost_records: int = 0
+    end_flags: int = 0
+    qep_error_counts: tuple[int, ...] = ()
+    program_failures: int = 0
+    erase_failures: int = 0
+    bad_blocks: int = 0
+    format_version: int = FORMAT_VERSION
+
+    def __post_init__(self) -> None:
+        n = self.n_odometers
+        if not 1 <= n <= MAX_ODOMETERS:
+            raise ValueError(f"n_odometers must be in 1..{MAX_ODOMETERS}, not {n}")
+        qep = tuple(self.qep_error_counts) or (0,) * n
+        if len(qep) != n:
+            raise ValueError(f"qep_error_counts needs one value per odometer ({n}), "
+                             f"not {len(qep)}")
+        object.__setattr__(self, "qep_error_counts", tuple(
+            _integer(f"qep_error_counts[{i}]", q, 0, 0xFFFF) for i, q in enumerate(qep)))
+        for name in ("session_id", "data_pages", "samples", "records_written",
+                     "overflow_count", "lost_records"):
+            object.__setattr__(self, name, _integer(name, getattr(self, name), 0, U32_MAX))
+        for name in ("end_flags", "program_failures", "erase_failures", "bad_blocks",
+                     "format_version"):
+            object.__setattr__(self, name, _integer(name, getattr(self, name), 0, 0xFFFF))
+
+    @property
+    def flags(self) -> EndFlag:
+        return EndFlag(self.end_flags & sum(EndFlag))
+
+    def to_dict(self) -> dict:
+        out = dataclasses.asdict(self)
+        out["qep_error_counts"] = list(self.qep_error_counts)
+        out["flags"] = [f.name for f in EndFlag if self.end_flags & f]
+        return out
+
+    def pack(self) -> np.ndarray:
+        """The page's bytes (``SESSION_END.size``) as one structured element."""
+        out = np.zeros((), SESSION_END.dtype)
+        values = {
+            "magic": SESSION_END_MAGIC, "format_version": self.format_version,
+            "header_size": SESSION_END.size, "session_id": self.session_id,
+            "data_pages": self.data_pages, "samples": self.samples,
+            "records_written": self.records_written, "overflow_count": self.overflow_count,
+            "lost_records": self.lost_records, "end_flags": self.end_flags,
+            "n_odometers": self.n_odometers,
+            "qep_error_counts": list(self.qep_error_counts)
+            + [0] * (MAX_ODOMETERS - self.n_odometers),
+            "program_failures": self.program_failures, "erase_failures": self.erase_failures,
+            "bad_blocks": self.bad_blocks,
+        }
+        for name, value in values.items():
+            out[name] = value
+        return out
+
+    @classmethod
+    def unpack(cls, raw: np.ndarray) -> SessionEnd:
+        """The counters of a ``SESSION_END`` element as read from a page. Raises
+        :class:`FormatError` naming the field when a value is out of range."""
+        n = int(raw["n_odometers"])
+        if not 1 <= n <= MAX_ODOMETERS:
+            raise FormatError(f"session end: n_odometers {n} is outside 1..{MAX_ODOMETERS}")
+        if int(raw["header_size"]) != SESSION_END.size:
+            raise FormatError(f"session end: header_size {int(raw['header_size'])} is not "
+                              f"{SESSION_END.size}")
+        try:
+            return cls(
+                session_id=int(raw["session_id"]), n_odometers=n,
+                data_pages=int(raw["data_pages"]), samples=int(raw["samples"]),
+                records_written=int(raw["records_written"]),
+                overflow_count=int(raw["overflow_count"]),
+                lost_records=int(raw["lost_records"]), end_flags=int(raw["end_flags"]),
+                qep_error_counts=tuple(int(q) for q in raw["qep_error_counts"][:n]),
+                program_failures=int(raw["program_failures"]),
+                erase_failures=int(raw["erase_failures"]), bad_blocks=int(raw["bad_blocks"]),
+                format_version=int(raw["format_version"]),
+            )
+        except ValueError as e:
+            raise FormatError(f"session end: {e}") from None
+
+
 # --------------------------------------------------------------------------- docs
 
 
@@ -501,6 +672,7 @@ def format_markdown() -> str:
         return "\n".join(rows)
 
     r3 = record_layout(3)
+    sector_bytes = ECC_SECTOR_SIZE
     lines = [
         "# Flash-image format",
         "",
@@ -509,23 +681,47 @@ def format_markdown() -> str:
         "",
         "## Pages",
         "",
-        f"An image is a sequence of pages of {PAGE_SIZE} bytes: a main area of "
-        f"{PAGE_DATA_SIZE} bytes and a spare area of {PAGE_SPARE_SIZE} bytes, as in the "
-        f"NAND (Micron MT29F4G08ABADA class, {PAGES_PER_BLOCK} pages per block). A raw "
-        "NAND dump and a simulated image share this layout. All fields are little-endian.",
+        f"A NAND page is a main area of {PAGE_DATA_SIZE} bytes and a spare area of "
+        f"{PAGE_SPARE_SIZE} bytes (Micron MT29F4G08ABADA class, {PAGES_PER_BLOCK} pages "
+        "per block). An image is a sequence of pages in row (page address) order, in one of "
+        "two layouts:",
+        "",
+        f"- `raw`: pages of {PAGE_SIZE} bytes, main area then spare area: a raw NAND dump, "
+        "as the gateware writes the flash and the NAND model dumps it. `odoscope simulate` "
+        "writes this layout, byte for byte what the gateware would program.",
+        f"- `data`: main areas only, {PAGE_DATA_SIZE}-byte pages (a reader that drops the "
+        "spare area): no bad-block marker, no ECC, the CRC only.",
+        "",
+        "All fields are little-endian.",
         "",
         "- The last 4 bytes of every main area are the CRC-32 (IEEE 802.3, `zlib.crc32`) "
         f"of its first {PAGE_DATA_SIZE - CRC_SIZE} bytes.",
-        "- A main area of all FFh is an erased page (never written).",
-        "- The first intact page with magic `ODOS` is the session header; pages with "
-        "magic `ODOD` are data pages.",
-        "- Records never span pages; unused record slots are FFh.",
+        "- A page of all FFh is erased (never written since its block was erased).",
+        "- Pages with magic `ODOS` are session headers, `ODOD` data pages, `ODOE` "
+        "session-end pages. Every page of a session carries its session id.",
+        "- Records never span pages; unused record slots and unused bytes are FFh.",
+        "",
+        "## Sessions",
+        "",
+        "Arm writes a session header page, then data pages numbered by `page_seq` from 0; "
+        "stop writes the last data page (`page_flags` bit 0) and a session-end page with "
+        "the session's counters. A session cut by power loss has neither the flag nor the "
+        "end page, and its last page may be torn (partly programmed). The session id is the "
+        "row address of the session's header page; a new session is appended after the "
+        "last written page, so a flash holds several sessions (docs/nand.md).",
         "",
         "## Session header page",
         "",
         table(SESSION_HEADER),
         "",
         f"Size {SESSION_HEADER.size} bytes; the rest of the main area up to the CRC is FFh.",
+        "",
+        "The reader rejects a header page whose values are outside these ranges, naming "
+        "the field:",
+        "",
+        "| field | range |",
+        "| --- | --- |",
+        *[f"| `{k}` | {v} |" for k, v in HEADER_RANGES.items()],
         "",
         "## Data page",
         "",
@@ -551,17 +747,78 @@ def format_markdown() -> str:
         lines.append(f"| {flag.value.bit_length() - 1} | `{flag.name}` | {STATUS_DOC[flag]} |")
     lines += [
         "",
-        "## Spare area",
+        "## Session-end page",
+        "",
+        table(SESSION_END),
+        "",
+        f"Size {SESSION_END.size} bytes; the rest of the main area up to the CRC is FFh. "
+        "`end_flags`: " + ", ".join(f"bit {f.value.bit_length() - 1} `{f.name}`"
+                                    for f in EndFlag) + ".",
+        "",
+        "## Spare area and ECC",
         "",
         table(SPARE_LAYOUT),
         "",
+        f"The main area is {ECC_SECTORS} sectors of {sector_bytes} bytes; sector k is main "
+        f"bytes {sector_bytes} k to {sector_bytes} k + {sector_bytes - 1} and its "
+        f"{ECC_BYTES} parity bytes are spare bytes {ECC_OFFSET} + {ECC_BYTES} k onwards. "
+        f"The code is a binary BCH code over GF(2^{ECC_M}) with primitive polynomial "
+        f"0x{ECC_PRIM_POLY:X}, correcting {ECC_T} bits per sector, in the Linux kernel's "
+        "`encode_bch` convention (data bits 7 first; the parity of an all-zero sector is "
+        "zero), see `host/bch.py`. The CRC is inside the main area, so the ECC covers it. "
+        "The spare area itself is not protected: the bad-block marker is read as is.",
+        "",
         "## Reading rules",
         "",
-        "A page with a bad CRC, an unknown magic, an unsupported version, a record size "
-        "that differs from the session's or a foreign session id is skipped and reported "
-        "with its page number and cause; every intact page is still decoded. Gaps in "
-        "`page_seq` are reported as missing pages, gaps in `sample_index` inside intact "
-        "pages as dropped samples (the OVERFLOW flag marks the record after them).",
+        "1. Layout: `--layout raw|data`, else the file size when it is a multiple of one "
+        "page size only, else the first pages (the layout under which more of them are "
+        "intact), else `raw`. `odoscope info` says which and why.",
+        f"2. Erased: a page whose every sector (with its parity bytes in the raw layout) "
+        f"is FFh but for at most {ECC_T} bits is erased; it is not ECC-corrected.",
+        "3. Intact: a page with a known magic whose main area matches its CRC is taken as "
+        "read. Otherwise, in the raw layout, each sector is corrected by the BCH code first "
+        "and the CRC is checked on the corrected main area (a page whose magic is more than "
+        f"{ECC_T} bits from every known magic cannot become intact and is not decoded). A "
+        "page that still fails is reported with its page number and cause: unknown magic, "
+        "uncorrectable ECC errors (how many sectors), or CRC mismatch. The corrected bits "
+        "and uncorrectable sectors are counted (`full_ecc` also decodes the pages that "
+        "already match their CRC, to count flips in their parity bytes).",
+        "4. Checks: an intact page of an unsupported format version, a session header or "
+        "end page with a value out of range (the field is named), a data page with an "
+        "invalid record size or count, or whose records disagree with its header (the "
+        "first `sample_index` is not `first_sample`, or the sample indexes do not increase) "
+        "is reported and not used.",
+        "5. Re-synchronisation: near every bad page the reader looks for a page magic off "
+        "the page grid; if an intact page starts there (bytes were inserted or deleted), "
+        "reading goes on from it, and the shift is reported.",
+        f"6. Bad blocks (raw layout): a block whose page 0 or 1 has a byte other than FFh "
+        f"at column {PAGE_DATA_SIZE} and holds no intact page is a bad block: counted, its "
+        "pages not reported one by one. The intact pages of a block that the logger marked "
+        "bad after a failed program are kept.",
+        "7. Sessions: intact pages are grouped by session id. A session's data pages are "
+        "ordered by `page_seq`; a page written twice is kept once when the copies are "
+        "identical; copies that differ are reported and the one whose samples fit between "
+        "its neighbours' is kept. Without an intact header the calibration is unknown and "
+        "the records are decoded with the record size most of its data pages give.",
+        "8. Each session's data pages are expected from 0 to the end page's `data_pages` "
+        "- 1, else to the page_seq flagged last, else to the highest page_seq found; "
+        "missing ones are reported with their page_seq (pages beyond the end are "
+        "reported too). A session without an end page is reported as `no end page (power "
+        "loss?)`; a bad page right after its last intact page is reported as torn. Erased "
+        "pages between the first and last page of a session are reported, except in a "
+        "block marked bad by the logger. Consecutive pages whose samples do not increase "
+        "are reported.",
+        "9. Choice: `odoscope info` lists every session; `analyze --session ID` and "
+        "`read_image(path, session=ID)` decode one. By default: the only session; else "
+        "the last complete one (with an intact end page) among those with records; else "
+        "the one with the most data pages, preferring those with an intact header.",
+        "10. Gaps in `sample_index` inside intact pages are dropped samples (the OVERFLOW "
+        "flag marks the record after them).",
+        "11. Problems are counted per cause with their runs of consecutive pages (`12345 "
+        "erased pages inside a session in 17 runs`); the first 1000 are kept in full. The "
+        "reader maps one chunk of pages at a time: its memory is one chunk, the problem "
+        "counts and an index of a few dozen bytes per intact page, whatever the size of "
+        "the image and the number of bad pages.",
         "",
     ]
     return "\n".join(lines)
