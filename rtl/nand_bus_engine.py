@@ -211,11 +211,12 @@ class NandBusEngine(wiring.Component):
             raise ValueError("timings and a limit for every WaitKind are required")
         self.timings = tuple(timings)
         self.wait_limits = dict(wait_limits)
-        # ``since`` counts up to the largest limit; its top bit stops it (saturation)
-        needed = max([*self.wait_limits.values(),
-                      *(getattr(t, f) for t in self.timings for f in BusTiming.__annotations__
-                        if f.startswith(("gap", "wait", "write", "read", "hold")))])
+        # ``since`` counts up to the largest gap; its top bit stops it (saturation).
+        # ``timer`` counts the clocks of a WAIT up to its limit.
+        needed = max(getattr(t, f) for t in self.timings for f in BusTiming.__annotations__
+                     if f.startswith(("gap", "wait", "write", "read", "hold")))
         self.since_width = needed.bit_length() + 1
+        self.timer_width = max(self.wait_limits.values()).bit_length()
         super().__init__({
             "pins": Out(NandPins()),
             "wp_n": In(1),
@@ -235,6 +236,12 @@ class NandBusEngine(wiring.Component):
                 out = Mux(self.mode == mode, v, out)
         return out
 
+    def _reached(self, since: Value, name: str) -> Value:
+        """``since`` has reached field ``name`` of the current mode's timing."""
+        if all(getattr(t, name) == 0 for t in self.timings):
+            return Const(1)
+        return since >= self._t(name)
+
     def elaborate(self, platform) -> Module:
         m = Module()
         pins, op = self.pins, self.op
@@ -247,6 +254,7 @@ class NandBusEngine(wiring.Component):
         since = Signal(self.since_width)
         with m.If(~since[-1]):
             m.d.sync += since.eq(since + 1)
+        timer = Signal(self.timer_width)
         last = Signal(_Last, init=_Last.CE_HIGH)
         reading = Signal()  # the LOW phase is a read cycle
         wait_kind = Signal(WaitKind)
@@ -294,7 +302,7 @@ class NandBusEngine(wiring.Component):
                     m.d.sync += [pins.cle.eq(0), pins.ale.eq(0), pins.io_oe.eq(0)]
                 m.d.comb += op.ready.eq((since >= gap) & ~(is_write & pins.ce_n)
                                         & ~((kind == BusOp.DOUT) & ~rd_free))
-                with m.If(op.valid & is_write & pins.ce_n & (since >= self._t("gap_ceh"))):
+                with m.If(op.valid & is_write & pins.ce_n & self._reached(since, "gap_ceh")):
                     m.d.sync += [pins.ce_n.eq(0), since.eq(0), last.eq(_Last.CE_LOW)]
                 with m.If(op.valid & op.ready):
                     with m.Switch(kind):
@@ -315,7 +323,7 @@ class NandBusEngine(wiring.Component):
                             m.next = "LOW"
                         with m.Case(BusOp.WAIT):
                             m.d.sync += [wait_kind.eq(op.payload.wait), since.eq(0),
-                                         self.timeout.eq(0)]
+                                         timer.eq(0), self.timeout.eq(0)]
                             m.next = "WAIT"
                         with m.Case(BusOp.END):
                             m.d.sync += [pins.ce_n.eq(1), pins.cle.eq(0), pins.ale.eq(0),
@@ -333,7 +341,8 @@ class NandBusEngine(wiring.Component):
                     m.next = "IDLE"
             with m.State("WAIT"):
                 m.d.comb += self.busy.eq(1)
-                limit = Signal.like(since)
+                m.d.sync += timer.eq(timer + 1)
+                limit = Signal.like(timer)
                 with m.Switch(wait_kind):
                     for k, v in self.wait_limits.items():
                         with m.Case(k):
@@ -341,10 +350,10 @@ class NandBusEngine(wiring.Component):
                 delay = wait_kind.as_value().matches(*DELAY_KINDS)
                 with m.If(written & (since == self._t("hold") - 1)):
                     m.d.sync += [pins.cle.eq(0), pins.ale.eq(0), pins.io_oe.eq(0)]
-                with m.If(~delay & rb & (since >= self._t("wait_wb"))):
+                with m.If(~delay & rb & self._reached(since, "wait_wb")):
                     m.d.sync += [since.eq(0), last.eq(_Last.READY)]
                     m.next = "IDLE"
-                with m.Elif(since == limit):
+                with m.Elif(timer == limit):
                     m.d.sync += [since.eq(0), last.eq(_Last.READY), self.timeout.eq(~delay)]
                     m.next = "IDLE"
         return m

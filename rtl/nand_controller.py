@@ -357,38 +357,39 @@ class NandController(wiring.Component):
                     m.next = "FAILED"
                 with m.Elif(best != 0):
                     m.d.sync += sel.eq(best)
-                    m.next = "FEATURE"
+                    m.next = "FEATURE" if n_modes > 1 else "UNPROTECT"
                 with m.Else():
                     m.next = "UNPROTECT"
-            with m.State("FEATURE"):
-                then("FEATURE-ADDR", BusOp.CMD, onfi.CMD_SET_FEATURES)
-            with m.State("FEATURE-ADDR"):
-                with m.If(bus(BusOp.ADDR, onfi.FEATURE_TIMING_MODE)):
-                    m.d.sync += left.eq(4)
-                    m.next = "FEATURE-DATA"
-            with m.State("FEATURE-DATA"):
-                with m.If(bus(BusOp.DIN, Mux(left == 4, sel, 0))):
-                    m.d.sync += left.eq(left - 1)
-                    with m.If(left == 1):
-                        m.next = "FEATURE-WAIT"
-            with m.State("FEATURE-WAIT"):
-                then("FEATURE-END", BusOp.WAIT, wait=WaitKind.FEATURE)
-            with m.State("FEATURE-END"):
-                with m.If(~eng.busy & eng.timeout):
-                    m.d.sync += timed_out.eq(1)
-                    with m.If(starting):
-                        m.next = "ABORT-TIMEOUT"
-                    with m.Else():
-                        m.next = "END"
-                with m.If(bus(BusOp.END, valid=~eng.timeout)):
-                    m.d.sync += mode.eq(sel)
-                    m.next = "FEATURE-ITC"
-            with m.State("FEATURE-ITC"):
-                with m.If(bus(BusOp.WAIT, wait=WaitKind.ITC)):
-                    with m.If(starting):
-                        m.next = "UNPROTECT"
-                    with m.Else():
-                        m.next = "RESULT"
+            if n_modes > 1:  # SET FEATURES of the timing mode
+                with m.State("FEATURE"):
+                    then("FEATURE-ADDR", BusOp.CMD, onfi.CMD_SET_FEATURES)
+                with m.State("FEATURE-ADDR"):
+                    with m.If(bus(BusOp.ADDR, onfi.FEATURE_TIMING_MODE)):
+                        m.d.sync += left.eq(4)
+                        m.next = "FEATURE-DATA"
+                with m.State("FEATURE-DATA"):
+                    with m.If(bus(BusOp.DIN, Mux(left == 4, sel, 0))):
+                        m.d.sync += left.eq(left - 1)
+                        with m.If(left == 1):
+                            m.next = "FEATURE-WAIT"
+                with m.State("FEATURE-WAIT"):
+                    then("FEATURE-END", BusOp.WAIT, wait=WaitKind.FEATURE)
+                with m.State("FEATURE-END"):
+                    with m.If(~eng.busy & eng.timeout):
+                        m.d.sync += timed_out.eq(1)
+                        with m.If(starting):
+                            m.next = "ABORT-TIMEOUT"
+                        with m.Else():
+                            m.next = "END"
+                    with m.If(bus(BusOp.END, valid=~eng.timeout)):
+                        m.d.sync += mode.eq(sel)
+                        m.next = "FEATURE-ITC"
+                with m.State("FEATURE-ITC"):
+                    with m.If(bus(BusOp.WAIT, wait=WaitKind.ITC)):
+                        with m.If(starting):
+                            m.next = "UNPROTECT"
+                        with m.Else():
+                            m.next = "RESULT"
             with m.State("UNPROTECT"):
                 with m.If(bus(BusOp.WAIT, wait=WaitKind.WW)):
                     m.d.sync += wp_n.eq(1)
@@ -455,7 +456,7 @@ class NandController(wiring.Component):
                         m.next = "READ-DATA"
                     with m.Elif(c_op == NandOp.RESET):
                         with m.If(sel != 0):
-                            m.next = "FEATURE"
+                            m.next = "FEATURE" if n_modes > 1 else "END"
                         with m.Else():
                             m.next = "END"
                     with m.Else():

@@ -1,0 +1,52 @@
+"""cocotb on the generated Verilog of the NAND controller, Icarus and Verilator, against
+the pin-level NAND model (sim.nand_bus): every scenario of tests/cocotb_nand.py.
+
+``SEED=n`` picks the random data; ``WAVES=1`` writes traces to build/waves/.
+"""
+
+import os
+import sys
+from pathlib import Path
+
+import pytest
+from amaranth.back import verilog
+
+from odoscope.rtl.nand_controller import NandController
+from odoscope.sim import hdl
+
+HERE = Path(__file__).resolve().parent
+TOP = "odoscope_nand_controller"
+SIMS = hdl.available_simulators()
+
+
+def require(sim: str) -> None:
+    """Fail when ``sim`` is missing, unless make test could not install it (no root)."""
+    if sim not in SIMS:
+        if sim in os.environ.get("ODOSCOPE_UNINSTALLABLE", "").split():
+            pytest.skip(f"{sim} is not installed and make test could not install it (no root)")
+        pytest.fail(f"{sim} is not installed here: make test installs it")
+
+
+#: rtl/verilator_waivers.vlt scopes its waivers of Yosys' write_verilog patterns to the
+#: core's file names; the same rules, as metacomments at the top of this design.
+LINT_WAIVERS = "".join(f"/* verilator lint_off {rule} */\n" for rule in (
+    "DECLFILENAME", "UNUSED", "PROCASSINIT", "WIDTH", "CASEINCOMPLETE"))
+
+
+def controller_verilog() -> str:
+    """Verilog of the controller as tests/cocotb_nand.py expects it."""
+    if str(HERE) not in sys.path:
+        sys.path.insert(0, str(HERE))
+    from cocotb_nand import CONTROLLER
+
+    return LINT_WAIVERS + verilog.convert(NandController(**CONTROLLER), name=TOP,
+                                          emit_src=False)
+
+
+@pytest.mark.parametrize("sim", hdl.SIMULATORS)
+def test_nand_controller_against_the_model(sim):
+    require(sim)
+    runner, build_dir = hdl.build(sim, controller_verilog(), TOP, "nand")
+    seed = os.environ.get("SEED", "1")
+    print(f"SEED={seed}")
+    hdl.run(runner, build_dir, TOP, "cocotb_nand", HERE, {"SEED": seed})
