@@ -35,12 +35,13 @@ def test_info_prints_header_and_report(tmp_path, capsys):
 def test_info_json_lists_bad_pages(tmp_path, capsys):
     path = small_image(tmp_path)
     data = bytearray(path.read_bytes())
-    data[fmt.PAGE_SIZE + 30] ^= 1
+    for k in range(30, 60):  # beyond the ECC
+        data[fmt.PAGE_SIZE + k] ^= 0xFF
     path.write_bytes(bytes(data))
     assert main(["info", "--json", str(path)]) == 0
     report = json.loads(capsys.readouterr().out)
     assert report["bad_pages"][0]["page"] == 1
-    assert report["bad_pages"][0]["cause"].startswith("CRC mismatch")
+    assert report["bad_pages"][0]["cause"].startswith("uncorrectable ECC errors")
     assert report["records"] == 100 - 42
 
 
