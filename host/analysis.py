@@ -202,9 +202,10 @@ class AnalysisResult:
         out = {
             "header": self.header.to_dict(),
             "decode": {
-                "summary": r.summary(), "pages": r.pages, "header_pages": r.header_pages,
+                "summary": r.summary(), "session_id": r.session_id, "selection": r.selection,
+                "layout": r.layout, "pages": r.pages, "header_pages": r.header_pages,
                 "data_pages": r.data_pages, "erased_pages": r.erased_pages,
-                "bad_pages": len(r.bad_pages), "missing_page_seqs": r.missing_page_seqs,
+                "bad_pages": r.n_bad_pages, "missing_page_seqs": r.missing_page_seqs,
                 "records": r.records, "truncated_bytes": r.truncated_bytes,
                 "errors": list(r.errors),
             },

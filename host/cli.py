@@ -2,7 +2,7 @@
 
 ``odoscope simulate``   a PIG run through a pipeline, recorded by a DAQ engine, to an image
 ``odoscope analyze``    an image to distance, curvature, bends, strain, tables and plots
-``odoscope info``       what an image holds: header, pages, records, bad pages
+``odoscope info``       what an image holds: sessions, header, pages, records, ECC, bad pages
 ``odoscope demo``       the paper's 10-lap experiment, simulated and analysed
 
 User mistakes (a missing file, a corrupt image, a bad pipeline file, a bad value) give
@@ -17,6 +17,8 @@ import sys
 import time
 from collections.abc import Callable, Sequence
 from pathlib import Path
+
+import numpy as np
 
 from . import __version__
 from .format import FormatError, Status
@@ -98,12 +100,30 @@ def simulate(circuit: str, laps: int, odometers: int, slip: str, seed: int,
 # --------------------------------------------------------------------------- info
 
 
-def info_text(image: Image) -> str:
-    """The text ``odoscope info`` prints."""
+def info_text(image: Image, path: Path | str | None = None, problems: int = 20) -> str:
+    """The text ``odoscope info`` prints: the layout, pages, ECC and bad blocks, every
+    session, then the chosen session's header and samples, the problems per cause, the
+    first ``problems`` problems in full and the warnings."""
+    r = image.report
     lines = []
+    page = "2112-byte pages with spare area" if r.layout == "raw" else \
+        "2048-byte pages without spare area"
+    lines.append(f"{path or 'image'}: {r.layout} layout ({page}; {r.layout_reason})")
+    lines.append(r.summary())
+    lines.append(r.ecc_summary())
+    lines.append(f"sessions: {len(image.sessions)}")
+    for s in image.sessions:
+        mark = "*" if image.session is not None and s.session_id == image.session.session_id \
+            else " "
+        lines.append(f"{mark} {s.summary()}")
+    if image.session is not None:
+        lines.append(f"chosen: session 0x{image.session.session_id:08X} ({r.selection}); "
+                     "another with --session ID")
     h = image.header
     if h is None:
-        lines.append("session header: none intact (calibration unknown)")
+        why = image.session.header_problem if image.session is not None else None
+        lines.append("session header: none intact (calibration unknown)"
+                     + (f": {why}" if why else ""))
     else:
         lines += [
             f"session 0x{h.session_id:08X}, format version {h.format_version}, "
@@ -115,25 +135,45 @@ def info_text(image: Image) -> str:
             f"sampling distance: {h.sampling_distance} counts "
             f"({h.sampling_distance_m * 1000:.3f} mm), clock {h.clock_hz / 1e6:g} MHz",
         ]
-    r = image.report
-    lines.append(r.summary())
     rec = image.records
     if len(rec):
         idx = rec["sample_index"].astype("int64")
-        gaps = int((idx[-1] - idx[0] + 1) - len(idx))
+        gaps = int((idx[-1] - idx[0] + 1) - len(np.unique(idx)))
         flags = {f.name: int(((rec["status"] & f) != 0).sum()) for f in Status}
         lines.append(f"samples {int(idx[0])}..{int(idx[-1])}, {gaps} missing; "
                      + ", ".join(f"{k} {v}" for k, v in flags.items()))
         if h is not None:
             lines.append(f"CntS distance: {int(rec['position'][-1]) * h.sampling_distance_m:.3f}"
                          f" m; duration {int(rec['timestamp'][-1]) / h.clock_hz:.1f} s")
-    for p in r.bad_pages[:20]:
+    if image.session is not None and image.session.missing_ranges:
+        ranges = ", ".join(f"{a}" if a == b else f"{a}-{b}"
+                           for a, b in image.session.missing_ranges[:10])
+        more = ", ..." if len(image.session.missing_ranges) > 10 else ""
+        lines.append(f"missing page_seq: {ranges}{more}")
+    summary = r.problems.summary_lines()
+    if summary:
+        lines.append("problems:")
+        lines += [f"  {line}" for line in summary]
+    for p in r.bad_pages[:problems]:
         lines.append(f"bad {p}")
-    if len(r.bad_pages) > 20:
-        lines.append(f"... and {len(r.bad_pages) - 20} more bad pages")
+    if r.n_bad_pages > problems:
+        lines.append(f"... and {r.n_bad_pages - problems} more (info --json lists the first "
+                     f"{len(r.bad_pages)})")
     for e in r.errors:
         lines.append(f"warning: {e}")
+    if r.warnings_dropped:
+        lines.append(f"... and {r.warnings_dropped} more warnings")
     return "\n".join(lines)
+
+
+def info_json(image: Image, path: Path | str | None = None) -> str:
+    """The JSON ``odoscope info --json`` prints: the decode report
+    (:meth:`~odoscope.host.reader.DecodeReport.to_dict`), the image path and the chosen
+    session's header. Always valid JSON (no NaN)."""
+    out = {"image": str(path) if path is not None else None,
+           "header": image.header.to_dict() if image.header else None}
+    out.update(image.report.to_dict())
+    return json.dumps(out, indent=2, allow_nan=False)
 
 
 # --------------------------------------------------------------------------- analyze
@@ -151,15 +191,20 @@ def _load_truth(image_path: Path, truth: Path | None, use_truth: bool) -> Truth 
 
 
 def analyze(image_path: Path, truth_path: Path | None, out_dir: Path, use_truth: bool = True,
-            progress: bool = True):
-    """Decode and analyse an image, writing the outputs to ``out_dir``."""
+            progress: bool = True, session: int | None = None, layout: str | None = None):
+    """Decode one session of an image (``session`` an id, default as
+    :func:`odoscope.host.reader.select_session` chooses) and analyse it, writing the
+    outputs to ``out_dir``."""
     update, close = _progress_bar(progress)
     try:
         update("decoding", 0.0)
-        image = read_image(image_path)
+        image = read_image(image_path, session, layout=layout)
         if image.header is None:
-            raise UserError(f"{image_path}: no intact session header, so the calibration is "
-                            "unknown; 'odoscope info' lists what was recovered")
+            why = image.session.header_problem if image.session is not None else None
+            raise UserError(f"{image_path}: session 0x{image.report.session_id:08X} has no "
+                            "intact session header" + (f" ({why})" if why else "")
+                            + ", so the calibration is unknown; 'odoscope info' lists what "
+                            "was recovered")
         if len(image.records) == 0:
             raise UserError(f"{image_path}: no record to analyse ({image.report.summary()})")
         truth = _load_truth(image_path, truth_path, use_truth)
@@ -211,6 +256,27 @@ def demo_table(result, truth: Truth | None) -> str:
 # --------------------------------------------------------------------------- main
 
 
+def _session_id(text: str) -> int:
+    """A session id as ``info`` prints it (0x0000ABCD) or in decimal."""
+    try:
+        value = int(text, 16) if text.lower().startswith("0x") else int(text, 10)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a session id: {text!r} (e.g. 0x00000040)") \
+            from None
+    if not 0 <= value < 2**32:
+        raise argparse.ArgumentTypeError(f"session id {text} is outside 0..0xFFFFFFFF")
+    return value
+
+
+def _image_options(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--session", type=_session_id, default=None, metavar="ID",
+                   help="the session to decode (default: the only one, else the last "
+                        "complete one; 'odoscope info' lists them)")
+    p.add_argument("--layout", choices=("raw", "data"), default=None,
+                   help="raw: pages with spare area (2112 bytes, NAND dump); data: main "
+                        "areas only (2048 bytes); default: detected")
+
+
 def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="odoscope", description=__doc__.splitlines()[0],
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -238,10 +304,12 @@ def _parser() -> argparse.ArgumentParser:
     a.add_argument("-o", "--output", type=Path, default=None,
                    help="output folder (default: <image>.analysis)")
     a.add_argument("--no-progress", action="store_true")
+    _image_options(a)
 
     i = sub.add_parser("info", help="show what an image holds")
     i.add_argument("image", type=Path)
     i.add_argument("--json", action="store_true", help="print the decode report as JSON")
+    _image_options(i)
 
     d = sub.add_parser("demo", help="the paper's 10-lap experiment, simulated and analysed")
     d.add_argument("-o", "--output", type=Path, default=Path("build/demo"))
@@ -255,22 +323,14 @@ def _run(args: argparse.Namespace) -> int:
         simulate(args.circuit, args.laps, args.odometers, args.slip, args.seed,
                  args.sampling_mm, args.engine, args.output)
     elif args.command == "info":
-        image = read_image(args.image)
-        if args.json:
-            r = image.report
-            print(json.dumps({
-                "header": image.header.to_dict() if image.header else None,
-                "summary": r.summary(), "pages": r.pages, "data_pages": r.data_pages,
-                "erased_pages": r.erased_pages, "records": r.records,
-                "bad_pages": [{"page": p.page, "cause": p.cause} for p in r.bad_pages],
-                "missing_page_seqs": r.missing_page_seqs, "errors": r.errors}, indent=2))
-        else:
-            print(info_text(image))
+        image = read_image(args.image, args.session, layout=args.layout)
+        print(info_json(image, args.image) if args.json else info_text(image, args.image))
     elif args.command == "analyze":
         out = args.output or args.image.with_name(args.image.stem + ".analysis")
         image, truth, result = analyze(args.image, args.truth, out, not args.no_truth,
-                                       not args.no_progress)
-        print(image.report.summary())
+                                       not args.no_progress, args.session, args.layout)
+        print(f"session 0x{image.report.session_id:08X} ({image.report.selection}): "
+              + image.report.summary())
         print(demo_table(result, truth))
         print(f"\nwrote {out}/: " + ", ".join(sorted(p.name for p in result.files)))
     elif args.command == "demo":

@@ -9,17 +9,40 @@ import pytest
 
 from odoscope.host import format as fmt
 from odoscope.host.cli import main
-from odoscope.host.image import write_image
+from odoscope.host.image import FlashImage, finish_pages, pack_data_pages, write_image
+
+HEADER = fmt.SessionHeader(3, 800, (80000.0,) * 3, (0, 120, 240), 0.1365, session_id=0xAB)
 
 
-def small_image(tmp_path, count=100):
-    h = fmt.SessionHeader(3, 800, (80000.0,) * 3, (0, 120, 240), 0.1365, session_id=0xAB)
+def small_records(count=100, h=HEADER):
     rec = np.zeros(count, h.record.dtype)
     rec["sample_index"] = np.arange(count)
     rec["position"] = np.arange(1, count + 1)
     rec["long"] = np.arange(1, count + 1)[:, None] * 800
+    return rec
+
+
+def small_image(tmp_path, count=100):
     path = tmp_path / "small.img"
-    write_image(path, h, rec)
+    write_image(path, HEADER, small_records(count))
+    return path
+
+
+def run_cli(*argv):
+    return subprocess.run([sys.executable, "-m", "odoscope.host.cli", *map(str, argv)],
+                          capture_output=True, text=True)
+
+
+def image_with_header_values(tmp_path, **values):
+    """A valid image whose session header page holds ``values`` (CRC and ECC valid)."""
+    raw = HEADER.pack()
+    for k, v in values.items():
+        raw[k] = v
+    page = np.full(fmt.PAGE_SIZE, 0xFF, np.uint8)
+    page[: fmt.SESSION_HEADER.size] = np.frombuffer(raw.tobytes(), np.uint8)
+    path = tmp_path / "hdr.img"
+    path.write_bytes(finish_pages(page).tobytes()
+                     + pack_data_pages(HEADER, small_records()).tobytes())
     return path
 
 
@@ -37,12 +60,29 @@ def test_info_json_lists_bad_pages(tmp_path, capsys):
     data = bytearray(path.read_bytes())
     for k in range(30, 60):  # beyond the ECC
         data[fmt.PAGE_SIZE + k] ^= 0xFF
+    data[2 * fmt.PAGE_SIZE + 700] ^= 0x81  # within it
     path.write_bytes(bytes(data))
     assert main(["info", "--json", str(path)]) == 0
     report = json.loads(capsys.readouterr().out)
     assert report["bad_pages"][0]["page"] == 1
     assert report["bad_pages"][0]["cause"].startswith("uncorrectable ECC errors")
     assert report["records"] == 100 - 42
+    assert report["ecc"] == {"corrected_bits": 2, "corrected_sectors": 1,
+                             "uncorrectable_sectors": 1, "erased_bitflips": 0}
+    assert report["problems"] == {"ecc": {"pages": 1, "runs": 1, "first": 1, "last": 1}}
+    assert report["layout"] == "raw" and report["bad_blocks"] == 0
+    assert [s["session_id"] for s in report["sessions"]] == [0xAB]
+    assert report["sessions"][0]["missing_ranges"] == [[0, 0]]
+
+
+def flash_with_sessions(tmp_path):
+    """Block 0 factory bad; a complete session, then one cut by power loss."""
+    flash = FlashImage(fmt.NandGeometry(blocks=4), factory_bad_blocks=[0])
+    a = flash.append_session(HEADER, small_records(100))
+    b = flash.append_session(HEADER, small_records(200), power_loss_at=4)
+    path = tmp_path / "flash.img"
+    flash.dump(path, whole_chip=True)
+    return path, a, b
 
 
 @pytest.mark.parametrize("argv, message", [
@@ -63,8 +103,89 @@ def test_user_mistakes_give_one_line_errors(tmp_path, monkeypatch, capsys, argv,
 def test_garbage_image_is_an_error_not_a_traceback(tmp_path):
     path = tmp_path / "junk.img"
     path.write_bytes(np.random.default_rng(1).bytes(fmt.PAGE_SIZE * 2 + 5))
-    proc = subprocess.run([sys.executable, "-m", "odoscope.host.cli", "info", str(path)],
-                          capture_output=True, text=True)
+    proc = run_cli("info", path)
     assert proc.returncode == 2
     assert "no intact session header and no intact data page" in proc.stderr
     assert "Traceback" not in proc.stderr
+
+
+def test_info_lists_every_session_ecc_and_bad_blocks(tmp_path, capsys):
+    path, _, b = flash_with_sessions(tmp_path)
+    assert main(["info", str(path)]) == 0
+    out = capsys.readouterr().out
+    # a whole chip is a multiple of both page sizes: the content tells
+    assert "raw layout (2112-byte pages with spare area; among the first pages, 9 are intact " \
+        "as 2112-byte pages, 1 as 2048-byte pages)" in out
+    assert "bad blocks: 1 skipped" in out
+    assert "* session 0x00000040: pages 64..68, 3 data pages, 100 records, samples 0..99; " \
+        "end page: 3 data pages, 100 samples, 100 records written" in out
+    assert "  session 0x00000045: pages 69..72, 3 data pages, 126 records, samples 0..125; " \
+        "no end page (power loss?), torn page 73" in out
+    assert "chosen: session 0x00000040 (the last complete session of 2)" in out
+    assert "1 torn page (program cut by power loss?) (page 73)" in out
+    assert main(["info", "--session", "0x45", str(path)]) == 0
+    assert "chosen: session 0x00000045 (as asked)" in capsys.readouterr().out
+    assert main(["info", "--json", "--session", str(b.session_id), str(path)]) == 0
+    report = json.loads(capsys.readouterr().out)
+    assert report["session_id"] == 0x45 and report["records"] == 126
+    assert report["sessions"][1]["end"] is None and report["sessions"][1]["torn_page"] == 73
+    assert report["sessions"][0]["end"]["records_written"] == 100
+
+
+def test_analyze_decodes_the_chosen_session(tmp_path, capsys):
+    path, _, _ = flash_with_sessions(tmp_path)
+    out = tmp_path / "out"
+    assert main(["analyze", "--no-truth", "--no-progress", "--session", "0x00000045", "-o",
+                 str(out), str(path)]) == 0
+    text = capsys.readouterr().out
+    assert text.startswith("session 0x00000045 (as asked): ")
+    assert json.loads((out / "report.json").read_text())["decode"]["records"] == 126
+    assert main(["analyze", "--session", "0x99", str(path)]) == 2
+    err = capsys.readouterr().err
+    assert err == ("odoscope: error: no session 0x00000099 in this image (sessions: "
+                   "0x00000040, 0x00000045)\n")
+
+
+def test_layout_option_is_obeyed_and_reported(tmp_path, capsys):
+    path = tmp_path / "data.img"
+    write_image(path, HEADER, small_records(), layout="data")
+    assert main(["info", str(path)]) == 0
+    assert "data layout (2048-byte pages without spare area; the file size is a multiple " \
+        "of 2048 bytes, not of 2112)" in capsys.readouterr().out
+    assert main(["info", "--layout", "data", str(path)]) == 0
+    assert "; as asked)" in capsys.readouterr().out
+
+
+def test_header_with_clock_zero_is_reported_not_a_traceback(tmp_path):
+    path = image_with_header_values(tmp_path, clock_hz=0)
+    proc = run_cli("info", path)
+    assert proc.returncode == 0 and "Traceback" not in proc.stderr
+    assert "session header: none intact (calibration unknown): page 0: session header: " \
+        "clock_hz must be in 1..4294967295 Hz, not 0" in proc.stdout
+    assert "100 records" in proc.stdout
+    proc = run_cli("analyze", "--no-progress", path)
+    assert proc.returncode == 2 and proc.stderr.count("\n") == 1
+    assert "has no intact session header (page 0: session header: clock_hz must be" \
+        in proc.stderr
+
+
+@pytest.mark.parametrize("values, field", [
+    ({"counts_per_m": [np.nan] * 16}, "counts_per_m[0] must be a finite number, not nan"),
+    ({"angle_deg": [0.0, np.inf] + [0.0] * 14}, "angle_deg[1] must be a finite number, not inf"),
+    ({"odometer_radius_m": -np.inf}, "odometer_radius_m must be a finite number, not -inf"),
+])
+def test_nan_or_infinite_calibration_gives_valid_json_and_one_line_errors(tmp_path, capsys,
+                                                                          values, field):
+    path = image_with_header_values(tmp_path, **values)
+    assert main(["info", "--json", str(path)]) == 0
+
+    def refuse(name):
+        raise ValueError(f"invalid JSON constant {name}")
+
+    report = json.loads(capsys.readouterr().out, parse_constant=refuse)
+    assert report["header"] is None and report["records"] == 100
+    assert report["bad_pages"] == [{"page": 0, "cause": f"session header: {field}",
+                                    "key": "header"}]
+    assert main(["analyze", "--no-progress", str(path)]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and field in err
