@@ -1,7 +1,9 @@
 """The image reader: every intact page decoded, every bad page reported."""
 
+import atexit
 import dataclasses
 import re
+import shutil
 import tempfile
 import time
 import tracemalloc
@@ -658,6 +660,14 @@ def test_inserted_or_deleted_bytes_resynchronise_on_the_page_magic(tmp_path, lay
 
 DATA_PAGES = 6
 _BASES: dict = {}
+_SCRATCH: list[Path] = []
+
+
+def _scratch() -> Path:
+    if not _SCRATCH:
+        _SCRATCH.append(Path(tempfile.mkdtemp(prefix="odoscope-damage-")))
+        atexit.register(shutil.rmtree, _SCRATCH[0], True)
+    return _SCRATCH[0]
 
 
 def base_image(layout: str, n: int):
@@ -781,6 +791,11 @@ def damage(data, pieces: list, origin: list, raw: bool, h: F.SessionHeader, touc
 
 
 def check_any_damage(data, layout: str, max_ops: int) -> None:
+    """Damage a session's dump at random; then: no exception but FormatError, every
+    record decoded is one the logger wrote, every untouched data page is recovered with
+    identical records, the untouched header and end page too, and every damaged data page
+    that is lost is reported (missing page_seq, or trailing pages of a session without
+    an end page)."""
     n = data.draw(st.sampled_from([1, 3, 8]), label="odometers")
     pages, h, end, per_page = base_image(layout, n)
     pieces, origin = list(pages), list(range(len(pages)))
@@ -788,30 +803,29 @@ def check_any_damage(data, layout: str, max_ops: int) -> None:
     damage(data, pieces, origin, layout == "raw", h, touched, max_ops)
     blob = b"".join(pieces)
     forced = data.draw(st.sampled_from([None, layout]), label="layout")
-    with tempfile.TemporaryDirectory() as tmp:
-        path = Path(tmp) / "damaged.img"
-        path.write_bytes(blob)
-        try:
-            scan = scan_image(path, layout=forced)
-        except F.FormatError as e:
-            assert len(blob) < len(pages[0]) or "no complete page" in str(e), e
-            assert set(range(len(pages) - 2)) <= touched | {None}
+    path = _scratch() / "damaged.img"  # one file per worker, rewritten every time
+    path.write_bytes(blob)
+    try:
+        scan = scan_image(path, layout=forced)
+    except F.FormatError as e:
+        assert len(blob) < len(pages[0]) or "no complete page" in str(e), e
+        assert set(range(len(pages) - 2)) <= touched | {None}
+        return
+    if forced is None and scan.report.layout != layout:
+        try:  # too little left to tell the layout: ask for it
+            scan = scan_image(path, layout=layout)
+        except F.FormatError:
+            assert set(range(len(pages) - 2)) <= touched
             return
-        if forced is None and scan.report.layout != layout:
-            try:  # too little left to tell the layout: ask for it
-                scan = scan_image(path, layout=layout)
-            except F.FormatError:
-                assert set(range(len(pages) - 2)) <= touched
-                return
-        chosen = scan.select()  # the default choice decodes too
-        if chosen is not None:
-            assert sum(len(r) for r in scan.iter_records(chosen)) == chosen.records
-        session = next((s for s in scan.sessions if s.session_id == h.session_id), None)
-        intact = set(range(len(pages) - 2)) - touched
-        if session is None:
-            assert not intact, (intact, scan.report.errors, [str(p) for p in scan.report.bad_pages])
-            return
-        got = list(scan.iter_records(session))
+    chosen = scan.select()  # the default choice decodes too
+    if chosen is not None:
+        assert sum(len(r) for r in scan.iter_records(chosen)) == chosen.records
+    session = next((s for s in scan.sessions if s.session_id == h.session_id), None)
+    intact = set(range(len(pages) - 2)) - touched
+    if session is None:
+        assert not intact, (intact, scan.report.errors, [str(p) for p in scan.report.bad_pages])
+        return
+    got = list(scan.iter_records(session))
     got = np.concatenate(got) if got else np.zeros(0, h.record.dtype)
     original = np.concatenate(per_page)
     by_index = {int(s): k for k, s in enumerate(original["sample_index"])}
@@ -821,12 +835,14 @@ def check_any_damage(data, layout: str, max_ops: int) -> None:
         assert k is not None and r.tobytes() == original[k].tobytes()
     found = set(got["sample_index"].tolist())
     missing = {s for a, b in session.missing_ranges for s in range(a, b + 1)}
+    lost = []
     for seq, recs in enumerate(per_page):
         page = 1 + seq
         complete = set(recs["sample_index"].tolist()) <= found
-        if page in intact:
+        if page in intact:  # untouched: recovered, whatever happened around it
             assert complete, (seq, session.summary(), scan.report.errors)
-        elif not complete:  # damaged and lost: reported
+        elif not complete:  # damaged and lost: reported by its page_seq
+            lost.append(seq)
             assert seq in missing or (seq >= session.expected_pages and session.end is None
                                       and not session.last_flag), (seq, session.summary())
     if 0 in intact:
@@ -835,6 +851,10 @@ def check_any_damage(data, layout: str, max_ops: int) -> None:
         assert any("no intact session header" in e for e in scan.report.errors)
     if len(pages) - 3 in intact:
         assert session.end == end
+    if lost or session.header is None or session.end is None:
+        r = scan.report
+        assert r.n_bad_pages or r.truncated_bytes or session.missing_page_seqs or \
+            not session.complete or session.header is None
 
 
 HYPOTHESIS = settings(deadline=None, max_examples=700,
