@@ -62,6 +62,7 @@ class CoreTB:
         self.imu = ImuSource(dut, "imu", dut.clk)
         self.records = StreamSink(dut, "records", dut.clk, layout=RECORD_BEAT)
         self.n_cycles = 0
+        self._arm_time = 0
         self._tasks: list = []
 
     def fail(self, message: str) -> AssertionError:
@@ -105,6 +106,7 @@ class CoreTB:
         await ClockCycles(self.dut.clk, 8)  # let the idle levels through the synchronisers
         await RisingEdge(self.dut.clk)
         self.control(arm=1)  # cycle 0
+        self._arm_time = get_sim_time("ps")
         self.encoders.play()
         if imu is not None:
             self.imu.play(imu)
@@ -134,8 +136,19 @@ class CoreTB:
         await ClockCycles(self.dut.clk, lat + 4)
         self.n_cycles = self.encoders.last_cycle + lat + 8
 
-    async def stop(self) -> None:
-        """Stop the session (one clock of ``stop``) and watch ``busy`` for its end beat."""
+    def cycle(self) -> int:
+        """The current clock cycle of the session (call it after a rising edge)."""
+        return round((get_sim_time("ps") - self._arm_time) / (self.clock_ns * 1000))
+
+    async def stop(self, at: int | None = None) -> None:
+        """Stop the session (one clock of ``stop``, in cycle ``at`` or in this one) and
+        watch ``busy`` for its end beat."""
+        if at is not None:
+            now = self.cycle()
+            if at < now:
+                raise self.fail(f"stop at cycle {at}: it is cycle {now} already")
+            if at > now:
+                await ClockCycles(self.dut.clk, at - now)
         self._busy_fell = None
         self._busy_watch = cocotb.start_soon(self._watch_busy())
         self.control(stop=1)

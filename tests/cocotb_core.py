@@ -256,6 +256,27 @@ async def test_configuration_written_during_a_session_is_ignored(dut):
 
 
 @cocotb.test()
+async def test_stop_in_a_samples_clock_and_just_after(dut):
+    # a sample in the stop clock is taken; stopped there or one or two clocks later, the
+    # last record is still in the holding register or the mover while the FIFO is empty:
+    # the end beat must wait for it
+    header = session(8)
+    stream = CountStream(np.full((40, N), 4), 48)
+    tb = testbench(dut, "stop at a sample")
+    await tb.reset()
+    for offset in (0, 1, 2):
+        waves = waves_from(stream)
+        full = expected(header, waves, stream.n_cycles + 40)
+        t_sample = int(full["timestamp"][len(full) // 2])
+        await tb.start(header, waves)
+        await tb.stop(at=t_sample + offset)
+        got = await tb.collect(header)
+        compare(got, expected(header, waves, t_sample + offset), f"stop {offset} after")
+        assert len(got) and got["timestamp"][-1] == t_sample, f"seed {SEED}: {offset}"
+        await tb.encoders.wait()
+
+
+@cocotb.test()
 async def test_enable_mask(dut):
     mask = 0b10 if N > 1 else 1
     counts = rng(6).integers(0, 6, (40, N))

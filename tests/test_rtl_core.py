@@ -344,3 +344,20 @@ def test_overflow_drops_exactly_the_samples_of_the_golden_buffer_model():
     assert log[-1]["samples"] == len(session.samples)
     dropped_qep = session.samples["status"][~session.kept] & int(Status.QEP_ERROR)
     assert np.any(dropped_qep), "no illegal transition fell on a dropped sample"
+
+
+@pytest.mark.parametrize("offset", [0, 1, 2])
+def test_stop_in_a_samples_clock_ends_after_that_record(offset):
+    # the sample of the stop clock is taken; its record is still held or being moved
+    # while the FIFO is empty: the end beat must come after it
+    stream = CountStream(np.full((30, 2), 4), 48)
+    waves = waves_for(stream)
+    n = stream.n_cycles + 20
+    full = golden.run(SessionHeader(2, 8, (80000.0,) * 2, (0.0, 180.0), 0.1),
+                      expected_stream(waves, n))
+    t_sample = int(full["timestamp"][len(full) // 2])
+    header, got, log = simulate_core(2, 8, waves, n, stop_at=(t_sample + offset,), trace=True)
+    want = golden.run(header, session_stream(waves, t_sample + offset, 0))
+    assert np.array_equal(got, want) and got["timestamp"][-1] == t_sample
+    [end] = log[-1]["ends"]
+    assert log[end]["bytes"] == len(want) * header.record.size
