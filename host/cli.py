@@ -309,6 +309,9 @@ def _parser() -> argparse.ArgumentParser:
     i = sub.add_parser("info", help="show what an image holds")
     i.add_argument("image", type=Path)
     i.add_argument("--json", action="store_true", help="print the decode report as JSON")
+    i.add_argument("--full-ecc", action="store_true",
+                   help="decode the ECC of every page, also of those that match their CRC "
+                        "(slower; counts the bit flips in their parity bytes too)")
     _image_options(i)
 
     d = sub.add_parser("demo", help="the paper's 10-lap experiment, simulated and analysed")
@@ -323,7 +326,8 @@ def _run(args: argparse.Namespace) -> int:
         simulate(args.circuit, args.laps, args.odometers, args.slip, args.seed,
                  args.sampling_mm, args.engine, args.output)
     elif args.command == "info":
-        image = read_image(args.image, args.session, layout=args.layout)
+        image = read_image(args.image, args.session, layout=args.layout,
+                           full_ecc=args.full_ecc)
         print(info_json(image, args.image) if args.json else info_text(image, args.image))
     elif args.command == "analyze":
         out = args.output or args.image.with_name(args.image.stem + ".analysis")

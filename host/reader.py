@@ -390,8 +390,12 @@ class DecodeReport:
         """One line on ECC and bad blocks."""
         if self.layout == "data":
             return "ECC: none (data-only dump: CRC only); bad blocks: unknown (no spare area)"
-        text = (f"ECC: {self.corrected_bits} bits corrected in {self.corrected_sectors} "
-                f"sectors, {self.uncorrectable_sectors} uncorrectable sectors")
+        def n(count: int, what: str) -> str:
+            return f"{count} {what}{'' if count == 1 else 's'}"
+
+        text = (f"ECC: {n(self.corrected_bits, 'bit')} corrected in "
+                f"{n(self.corrected_sectors, 'sector')}, "
+                f"{n(self.uncorrectable_sectors, 'uncorrectable sector')}")
         if self.erased_bitflips:
             text += f", {self.erased_bitflips} flipped bits in erased sectors"
         text += f"; bad blocks: {self.bad_blocks} skipped"

@@ -156,6 +156,18 @@ def test_layout_option_is_obeyed_and_reported(tmp_path, capsys):
     assert "; as asked)" in capsys.readouterr().out
 
 
+def test_full_ecc_counts_flips_in_pages_that_match_their_crc(tmp_path, capsys):
+    path = small_image(tmp_path)
+    data = bytearray(path.read_bytes())
+    data[fmt.PAGE_SIZE + 2060] ^= 0x11  # parity bits only: the main area is intact
+    path.write_bytes(bytes(data))
+    assert main(["info", str(path)]) == 0
+    assert "ECC: 0 bits corrected" in capsys.readouterr().out
+    assert main(["info", "--full-ecc", str(path)]) == 0
+    assert "ECC: 2 bits corrected in 1 sector, 0 uncorrectable sectors" in \
+        capsys.readouterr().out
+
+
 def test_header_with_clock_zero_is_reported_not_a_traceback(tmp_path):
     path = image_with_header_values(tmp_path, clock_hz=0)
     proc = run_cli("info", path)

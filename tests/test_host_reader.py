@@ -4,6 +4,8 @@ import atexit
 import dataclasses
 import re
 import shutil
+import subprocess
+import sys
 import tempfile
 import time
 import tracemalloc
@@ -501,18 +503,21 @@ def test_sparse_image_memory_stays_bounded(tmp_path):
 
 
 @pytest.mark.slow
-def test_a_3_gb_sparse_image_stays_bounded(tmp_path):
+def test_info_json_of_a_3_gb_sparse_image_stays_small_and_quick(tmp_path):
     path = tmp_path / "sparse3g.img"
     h = header()
     write_image(path, h, records(h, 42 * 2))
     with open(path, "r+b") as f:
-        f.truncate(3 * 2**30)
-    tracemalloc.start()
-    scan = scan_image(path)
-    _, peak = tracemalloc.get_traced_memory()
-    tracemalloc.stop()
-    assert scan.report.layout == "data" and len(scan.report.bad_pages) == KEEP_PROBLEMS
-    assert peak < 100e6, peak
+        f.truncate(3 * 2**30)  # 1.6 GB of memory and minutes before
+    code = ("import resource, sys; from odoscope.host.cli import main; "
+            "sys.stdout = open('/dev/null', 'w'); main(['info', '--json', sys.argv[1]]); "
+            "print(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss, file=sys.stderr)")
+    t = time.perf_counter()
+    proc = subprocess.run([sys.executable, "-c", code, str(path)], capture_output=True,
+                          text=True, check=True)
+    elapsed = time.perf_counter() - t
+    peak_mb = int(proc.stderr.split()[-1]) / 1024
+    assert peak_mb < 300 and elapsed < 120, (peak_mb, elapsed)
 
 
 def test_without_header_a_stale_page_of_another_session_does_not_hide_the_session(tmp_path):
