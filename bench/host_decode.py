@@ -2,10 +2,13 @@
 
 Run by ``make bench``. Prints a markdown table for docs/BENCHMARKS.md.
 
-- decode: read + CRC check + record extraction of a synthetic image of 100 km at
-  Sd = 10 mm with 8 odometers (10 million records), as a ratio against reading the same
-  file with numpy and summing it, measured side by side in one run (best of 3 each,
-  file in the page cache for both);
+- decode: a raw NAND dump (2112-byte pages with CRC-32 and BCH parity, as the gateware
+  writes the flash) of 100 km at Sd = 10 mm with 8 odometers (10 million records), with
+  bit flips in one page in a thousand (1 to 8 in one sector, corrected by the ECC):
+  the whole reader (scan: ECC correction where the CRC fails, CRC, checks, sessions;
+  then the records in page_seq order), as a ratio against reading the same file with
+  numpy and summing it, measured side by side in one run (best of 3 each, file in the
+  page cache for both); and the same with ``full_ecc`` (the ECC of every page decoded);
 - peak memory (ru_maxrss) of a process that decodes the whole image chunk by chunk;
 - curvature throughput, samples per second, for 3 and 8 odometers;
 - the golden model on 10 laps of the paper's test circuit (simulated counts in).
@@ -27,19 +30,27 @@ from odoscope.host import image, reader
 from odoscope.host.curvature import curvature
 
 BUILD = Path("build/bench")
+FLIP_EVERY = 1000  # one page in FLIP_EVERY gets bit flips
 
 
-def make_image(path: Path, km: float, n_odometers: int) -> int:
-    """Write a synthetic image of ``km`` kilometres at 10 mm; returns its record count."""
+def image_path(km: float) -> Path:
+    return BUILD / f"raw-{km:g}km-8odo.img"
+
+
+def make_image(path: Path, km: float, n_odometers: int) -> tuple[int, int]:
+    """Write a synthetic raw dump of ``km`` kilometres at 10 mm (one session: header,
+    data and end pages; bit flips in one page in FLIP_EVERY); returns its record count
+    and the number of bits flipped."""
     n_records = int(km * 1000 / 0.01)
     h = fmt.SessionHeader(n_odometers, 800, (80000.0,) * n_odometers,
                           tuple(360.0 * i / n_odometers for i in range(n_odometers)), 0.1365)
-    if path.exists() and path.stat().st_size == fmt.PAGE_SIZE * (
-            1 + -(-n_records // fmt.records_per_page(h.record.size))):
-        return n_records
     rpp = fmt.records_per_page(h.record.size)
-    chunk = rpp * 8192
+    n_pages = -(-n_records // rpp)
     rng = np.random.default_rng(0)
+    flips = 0
+    if path.exists() and path.stat().st_size == fmt.PAGE_SIZE * (2 + n_pages):
+        return n_records, -1
+    chunk = rpp * 8192
     with open(path, "wb") as f:
         f.write(image.build_header_page(h).tobytes())
         for start in range(0, n_records, chunk):
@@ -52,8 +63,17 @@ def make_image(path: Path, km: float, n_odometers: int) -> int:
             rec["long"] = (idx[:, None] + 1) * 800 - rng.integers(0, 50, (count, n_odometers))
             pages = image.pack_data_pages(h, rec, first_page_seq=start // rpp,
                                           last=start + count == n_records)
+            for p in rng.choice(len(pages), len(pages) // FLIP_EVERY, replace=False):
+                sector, k = rng.integers(0, fmt.ECC_SECTORS), int(rng.integers(1, 9))
+                bits = sector * 8 * fmt.ECC_SECTOR_SIZE + rng.choice(
+                    8 * fmt.ECC_SECTOR_SIZE, k, replace=False)
+                np.bitwise_xor.at(pages[p], bits // 8, (1 << (bits % 8)).astype(np.uint8))
+                flips += k
             f.write(pages.tobytes())
-    return n_records
+        end = image.session_end_for(h, np.zeros(0, h.record.dtype), n_pages,
+                                    samples=n_records, records_written=n_records)
+        f.write(image.build_end_page(end).tobytes())
+    return n_records, flips
 
 
 def numpy_read_sum(path: Path) -> int:
@@ -67,13 +87,14 @@ def numpy_read_sum(path: Path) -> int:
             total += int(a.sum(dtype=np.uint64))
 
 
-def decode_all(path: Path) -> int:
+def decode_all(path: Path, full_ecc: bool = False) -> reader.DecodeReport:
     report = reader.DecodeReport()
     total = 0
-    for _, rec in reader.iter_record_chunks(path, report=report):
+    for _, rec in reader.iter_record_chunks(path, report=report, full_ecc=full_ecc):
         total += int(rec["long"][:, 0].sum(dtype=np.int64))
-    assert report.n_bad_pages == 0 and report.records > 0
-    return report.records
+    assert report.n_bad_pages == 0 and report.records > 0 and report.corrected_bits > 0
+    assert report.missing_page_seqs == 0 and report.uncorrectable_sectors == 0
+    return report
 
 
 def best_of(fn, *args, repeat: int = 3) -> float:
@@ -91,31 +112,38 @@ def main() -> None:
     p.add_argument("--peak-memory-child", type=Path, default=None)
     args = p.parse_args()
     if args.peak_memory_child:
-        n = decode_all(args.peak_memory_child)
-        print(n, resource.getrusage(resource.RUSAGE_SELF).ru_maxrss)
+        r = decode_all(args.peak_memory_child)
+        print(r.records, resource.getrusage(resource.RUSAGE_SELF).ru_maxrss)
         return
     BUILD.mkdir(parents=True, exist_ok=True)
-    path = BUILD / f"synthetic-{args.km:g}km-8odo.img"
+    path = image_path(args.km)
     t = time.perf_counter()
-    cached = path.exists()
-    n_records = make_image(path, args.km, 8)
-    gen = "cached" if cached else f"generated in {time.perf_counter() - t:.1f} s"
+    n_records, flips = make_image(path, args.km, 8)
+    gen = "cached" if flips < 0 else f"generated in {time.perf_counter() - t:.1f} s"
     size_mb = path.stat().st_size / 1e6
     numpy_read_sum(path)  # warm the page cache
     t_np, t_dec = [], []
+    report = None
     for _ in range(3):
         t_np.append(best_of(numpy_read_sum, path, repeat=1))
-        t_dec.append(best_of(decode_all, path, repeat=1))
+        t = time.perf_counter()
+        report = decode_all(path)
+        t_dec.append(time.perf_counter() - t)
     t_np_s, t_dec_s = min(t_np), min(t_dec)
+    t_full_s = best_of(decode_all, path, True, repeat=1)
     out = subprocess.run([sys.executable, __file__, "--peak-memory-child", str(path)],
                          capture_output=True, text=True, check=True).stdout.split()
     peak_mb = int(out[1]) / 1024
     rows = [
-        ("image", f"{args.km:g} km at 10 mm, 8 odometers: {n_records:,} records, "
-                  f"{size_mb:,.0f} MB ({gen})"),
+        ("image", f"raw dump, {args.km:g} km at 10 mm, 8 odometers: {n_records:,} records, "
+                  f"{size_mb:,.0f} MB, bit flips in 1 page in {FLIP_EVERY} ({gen})"),
         ("numpy read + sum", f"{t_np_s:.2f} s"),
-        ("decode + CRC check", f"{t_dec_s:.2f} s"),
+        ("decode (ECC where the CRC fails, CRC, checks, sessions)",
+         f"{t_dec_s:.2f} s; {report.corrected_bits:,} bits corrected in "
+         f"{report.corrected_sectors:,} sectors"),
         ("decode / numpy ratio", f"{t_dec_s / t_np_s:.2f} (goal <= 3)"),
+        ("decode with the ECC of every page (full_ecc)",
+         f"{t_full_s:.2f} s, ratio {t_full_s / t_np_s:.1f}"),
         ("decode peak memory (ru_maxrss)", f"{peak_mb:.0f} MB (goal < 1000)"),
     ]
     rng = np.random.default_rng(1)
