@@ -15,13 +15,15 @@ from dataclasses import replace
 
 import cocotb
 import numpy as np
-from cocotb.triggers import ReadOnly, RisingEdge
+from cocotb.triggers import ClockCycles, ReadOnly, RisingEdge
 
 from odoscope.host.format import SessionHeader, Status
+from odoscope.rtl.layout import imu_struct
 from odoscope.rtl.quadrature import latency
 from odoscope.sim import golden
 from odoscope.sim.core_tb import CoreTB
 from odoscope.sim.encoder import QuadratureWaveform, expected_stream
+from odoscope.sim.stream_bus import StreamSource
 from odoscope.sim.streams import CountStream, ImuStream
 
 N = int(os.environ.get("N_ODOMETERS", "3"))
@@ -368,6 +370,55 @@ async def test_imu_words_latched_with_fresh_and_stale(dut):
     assert np.any(got["imu_fresh"] == 1) and np.any(got["imu_fresh"] == 0), f"seed {SEED}"
     assert np.any(stale & have) and np.any(~stale & have), f"seed {SEED}: no timeout case"
     assert not stale[5] and stale[8], f"seed {SEED}: timeout boundary"
+
+
+@cocotb.test()
+async def test_imu_packets_from_a_generic_stream_source_with_pauses(dut):
+    # the imu stream driven by the generic StreamSource with a struct payload and a pause
+    # generator: each packet goes out in the first unpaused clock at or after the one it
+    # is sent in (one per clock), and the records latch exactly those packets
+    what = "IMU stream source"
+    r = rng(12)
+    header = session(10)
+    waves = waves_from(CountStream(np.full((50, N), 3), 64))
+    tb = testbench(dut, what)
+    await tb.reset()
+    source = StreamSource(dut, "imu", dut.clk, layout=imu_struct())
+    sent = np.sort(r.choice(np.arange(40, 3000), 16, replace=False))
+    sent[5] = sent[4]  # two packets sent in one clock go out one after the other
+    pause = r.random(4000) < 0.5
+    roll, pitch, yaw = (r.uniform(-90, 90, len(sent)).astype(np.float32) for _ in range(3))
+    counter = np.arange(len(sent)) + 300
+    cycles, t = [], 0
+    for c in sent.tolist():
+        t = max(c, t + 1)
+        while pause[t]:
+            t += 1
+        cycles.append(t)
+    imu = ImuStream(np.array(cycles), roll, pitch, yaw, counter)
+
+    async def send() -> None:
+        now = 1
+        for k, c in enumerate(sent.tolist()):
+            if c > now:
+                await ClockCycles(dut.clk, c - now)
+                now = c
+            source.send_nowait({"roll": int(roll[k : k + 1].view(np.uint32)[0]),
+                                "pitch": int(pitch[k : k + 1].view(np.uint32)[0]),
+                                "yaw": int(yaw[k : k + 1].view(np.uint32)[0]),
+                                "counter": int(counter[k])})
+
+    await tb.start(header, waves)  # returns in cycle 1
+    source.set_pause_generator(pause[1:].tolist())
+    sender = cocotb.start_soon(send())
+    await tb.play_done()
+    await sender
+    await source.wait()
+    assert source.sent == len(sent), f"{what} (seed {SEED}): {source.sent} packets sent"
+    got = await tb.finish(header)
+    want = expected(header, waves, tb.n_cycles, imu)
+    assert np.count_nonzero(np.diff(want["imu_counter"].astype(int))) >= 8, f"seed {SEED}"
+    compare(got, want, what)
 
 
 @cocotb.test()
