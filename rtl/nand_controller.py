@@ -171,6 +171,7 @@ class NandController(wiring.Component):
         c_row = Signal(8 * self.max_row_cycles)
         c_col = Signal(COLUMN_WIDTH)
         timed_out = Signal()
+        refused = Signal()  # a command whose op is none of NandOp
         status = Signal(8)
 
         # what the parameter page says (registers as wide as the limits)
@@ -299,8 +300,8 @@ class NandController(wiring.Component):
             # ---------------------------------------------------------------- start-up
             with m.State("POWER-ON"):
                 then("RESET", BusOp.WAIT, wait=WaitKind.RESET)
-            with m.State("RESET"):
-                then("RESET-WAIT", BusOp.CMD, onfi.CMD_RESET, valid=checked("TIMEOUT"))
+            with m.State("RESET"):  # also after a power-on wait that timed out
+                then("RESET-WAIT", BusOp.CMD, onfi.CMD_RESET)
             with m.State("RESET-WAIT"):
                 then("ID", BusOp.WAIT, wait=WaitKind.RESET)
             with m.State("ID"):
@@ -415,9 +416,13 @@ class NandController(wiring.Component):
                 with m.If(cmd.valid):
                     p = cmd.payload
                     m.d.sync += [c_op.eq(p.op), c_row.eq(p.row), c_col.eq(p.column),
-                                 left.eq(p.length), timed_out.eq(0),
+                                 left.eq(p.length), timed_out.eq(0), refused.eq(0),
                                  acyc.eq(Mux(p.op == NandOp.ERASE, 2, 0))]
-                    m.next = "CMD"
+                    with m.If(p.op.as_value() > max(o.value for o in NandOp)):
+                        m.d.sync += refused.eq(1)  # not an operation: ok = 0
+                        m.next = "RESULT"
+                    with m.Else():
+                        m.next = "CMD"
             with m.State("CMD"):
                 with m.If(bus(BusOp.CMD, first_cmd)):
                     with m.Switch(c_op):
@@ -479,10 +484,13 @@ class NandController(wiring.Component):
             with m.State("RESULT"):
                 program_erase = c_op.as_value().matches(NandOp.ERASE, NandOp.PROGRAM)
                 with_status = (program_erase | (c_op == NandOp.STATUS)) & ~timed_out
+                # after PROGRAM/ERASE: FAIL clear, and WP_N set (a chip held write
+                # protected ignores the operation, whatever its FAIL bit says)
+                failed = program_erase & (((status & onfi.STATUS_FAIL) != 0)
+                                          | ((status & onfi.STATUS_WP_N) == 0))
                 m.d.comb += [
                     result.valid.eq(~eng.busy),
-                    result.payload.ok.eq(~timed_out & ~(program_erase
-                                                        & (status & onfi.STATUS_FAIL != 0))),
+                    result.payload.ok.eq(~timed_out & ~refused & ~failed),
                     result.payload.status.eq(Mux(with_status, status, 0)),
                     result.payload.timeout.eq(timed_out),
                 ]

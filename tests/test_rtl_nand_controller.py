@@ -120,6 +120,7 @@ class Bench:
                       length: int = 0, data: bytes = b"", rdata_ready=None):
         """One command; returns (result dict, bytes read)."""
         c = self.dut.command
+        assert ctx.get(self.dut.info.ready), f"start-up did not end ready: {self.info(ctx)}"
         ctx.set(c.cmd.payload, {"op": op, "row": row, "column": column, "length": length})
         ctx.set(c.cmd.valid, 1)
         await ctx.tick().until(c.cmd.ready)
@@ -448,3 +449,24 @@ def test_bad_parameters_are_refused(refused):
             "max_blocks must be an integer in 1..4294967295, not 4294967296")
     refused(lambda: NandController(max_row_cycles=4),
             "max_row_cycles must be an integer in 1..3, not 4")
+
+
+def test_an_unknown_op_is_refused_and_the_next_command_runs():
+    bench = Bench(NandChip(SMALL, array=FAST))
+    out = {}
+
+    async def script(b, ctx):
+        await b.start(ctx)
+        c = b.dut.command
+        ctx.set(c.cmd.payload.as_value(), 7)  # op 7: none of NandOp
+        ctx.set(c.cmd.valid, 1)
+        await ctx.tick().until(c.cmd.ready)
+        ctx.set(c.cmd.valid, 0)
+        ctx.set(c.result.ready, 1)
+        *_, payload = await ctx.tick().sample(c.result.payload).until(c.result.valid)
+        out["refused"] = (payload.ok, payload.status, payload.timeout)
+        out["status"] = await b.command(ctx, NandOp.STATUS)
+
+    bench.run(script)
+    assert out["refused"] == (0, 0, 0)
+    assert out["status"][0]["ok"] == 1 and bench.chip.stats.commands == 5
