@@ -46,6 +46,8 @@ bench: $(STAMP) simulators
 	$(PY) bench/gateware_cost.py
 	$(PY) bench/count_rate.py
 	$(PY) bench/cocotb_throughput.py
+	$(PY) bench/nand_cost.py
+	$(PY) bench/nand_bandwidth.py
 
 clean:
 	rm -rf build sim_build .pytest_cache
