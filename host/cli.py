@@ -333,8 +333,8 @@ def _run(args: argparse.Namespace) -> int:
         out = args.output or args.image.with_name(args.image.stem + ".analysis")
         image, truth, result = analyze(args.image, args.truth, out, not args.no_truth,
                                        not args.no_progress, args.session, args.layout)
-        print(f"session 0x{image.report.session_id:08X} ({image.report.selection}): "
-              + image.report.summary())
+        print(image.report.summary())
+        print(f"session 0x{image.report.session_id:08X} ({image.report.selection})")
         print(demo_table(result, truth))
         print(f"\nwrote {out}/: " + ", ".join(sorted(p.name for p in result.files)))
     elif args.command == "demo":

@@ -772,7 +772,8 @@ def format_markdown() -> str:
         "",
         "1. Layout: `--layout raw|data`, else the file size when it is a multiple of one "
         "page size only, else the first pages (the layout under which more of them are "
-        "intact), else `raw`. `odoscope info` says which and why.",
+        "intact), else the first intact main area found anywhere (`raw` if its BCH parity "
+        "follows it), else `raw`. `odoscope info` says which and why.",
         f"2. Erased: a page whose every sector (with its parity bytes in the raw layout) "
         f"is FFh but for at most {ECC_T} bits is erased; it is not ECC-corrected.",
         "3. Intact: a page with a known magic whose main area matches its CRC is taken as "

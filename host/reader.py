@@ -26,7 +26,6 @@ from __future__ import annotations
 
 import bisect
 import dataclasses
-import re
 import zlib
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
@@ -111,7 +110,18 @@ CAUSES = {
 _HDR, _DATA, _END = 0, 1, 2
 _KIND_NAMES = ("session header", "data page", "session-end page")
 _MAGICS = np.array([SESSION_MAGIC, DATA_MAGIC, SESSION_END_MAGIC], np.uint32)
-_MAGIC_RE = re.compile(b"ODO[SDE]")
+_MAGIC_TAILS = frozenset(b"SDE")
+
+
+def _magic_offsets(buf: bytes) -> Iterator[int]:
+    """Every offset in ``buf`` where a page magic (``ODOS``, ``ODOD``, ``ODOE``) starts,
+    overlapping ones included (``ODODOD`` holds two)."""
+    i = buf.find(b"ODO")
+    while 0 <= i:
+        if i + 3 < len(buf) and buf[i + 3] in _MAGIC_TAILS:
+            yield i
+        i = buf.find(b"ODO", i + 1)
+
 _VALID, _ERASED_PAGE, _BROKEN = 0, 1, 2
 # broken-page causes (codes of the classification arrays)
 _C_MAGIC, _C_CRC, _C_ECC, _C_VERSION, _C_RECORD, _C_MSG = 1, 2, 3, 4, 5, 6
@@ -318,7 +328,8 @@ class SessionInfo:
 class DecodeReport:
     """What the reader found.
 
-    Whole image: ``pages`` (page slots read), ``header_pages`` / ``end_pages`` (intact),
+    Whole image: ``pages`` (page slots read), ``header_pages`` / ``intact_data_pages`` /
+    ``end_pages`` (intact pages of each kind, every session),
     ``erased_pages`` (in ``erased_runs`` runs), ``truncated_bytes``, ``layout`` and
     ``layout_reason``, ECC (``corrected_bits`` in ``corrected_sectors``,
     ``uncorrectable_sectors``, ``erased_bitflips``: 0 bits in erased sectors),
@@ -337,6 +348,7 @@ class DecodeReport:
     header_pages: int = 0
     data_pages: int = 0
     end_pages: int = 0
+    intact_data_pages: int = 0
     erased_pages: int = 0
     erased_runs: int = 0
     records: int = 0
@@ -376,12 +388,18 @@ class DecodeReport:
             self.warnings_dropped += 1
 
     def summary(self) -> str:
-        """One line: pages by kind, records, missing pages, truncation."""
-        text = (f"{self.pages} pages: {self.header_pages} header, {self.data_pages} data, "
-                f"{self.end_pages} end, {self.erased_pages} erased, {self.n_bad_pages} bad; "
-                f"{self.records} records")
+        """One line: the image's pages by kind, then the chosen session's data pages,
+        records and missing pages, and the truncation."""
+        text = (f"{self.pages} pages: {self.header_pages} header, {self.intact_data_pages} "
+                f"data, {self.end_pages} end, {self.erased_pages} erased, {self.n_bad_pages} "
+                "bad; ")
+        if self.session_id is not None and len(self.sessions) > 1:
+            text += (f"session 0x{self.session_id:08X}: {self.data_pages} data pages, "
+                     f"{self.records} records")
+        else:
+            text += f"{self.records} records"
         if self.missing_page_seqs:
-            text += f"; {self.missing_page_seqs} data pages missing from the sequence"
+            text += f", {self.missing_page_seqs} data pages missing from the sequence"
         if self.truncated_bytes:
             text += f"; truncated ({self.truncated_bytes} bytes of an incomplete page ignored)"
         return text
@@ -409,7 +427,8 @@ class DecodeReport:
             "summary": self.summary(), "layout": self.layout,
             "layout_reason": self.layout_reason, "pages": self.pages,
             "header_pages": self.header_pages, "data_pages": self.data_pages,
-            "end_pages": self.end_pages, "erased_pages": self.erased_pages,
+            "intact_data_pages": self.intact_data_pages, "end_pages": self.end_pages,
+            "erased_pages": self.erased_pages,
             "erased_runs": self.erased_runs, "records": self.records,
             "truncated_bytes": self.truncated_bytes,
             "missing_page_seqs": self.missing_page_seqs,
@@ -488,8 +507,9 @@ def detect_layout(path: str | Path, layout: str | None = None) -> tuple[str, str
     """The dump layout of ``path``: ``raw`` (pages with spare area, 2112 bytes) or
     ``data`` (main areas only, 2048 bytes), and why. ``layout`` given: that one. Else
     the file size decides when it is a multiple of one page size only; otherwise the
-    first pages do (the layout under which more of them are intact); ``raw`` when
-    neither tells. Raises FormatError for an unknown ``layout`` or an unreadable file."""
+    first pages do (the layout under which more of them are intact), else the first
+    intact main area found anywhere (raw if its BCH parity follows it); ``raw`` when
+    nothing tells. Raises FormatError for an unknown ``layout`` or an unreadable file."""
     if layout is not None:
         if layout not in ("raw", "data"):
             raise FormatError(f"unknown layout {layout!r} (raw or data)")
@@ -518,7 +538,34 @@ def detect_layout(path: str | Path, layout: str | None = None) -> tuple[str, str
         best = "raw" if intact["raw"] > intact["data"] else "data"
         return best, (f"among the first pages, {intact['raw']} are intact as {PAGE_SIZE}-byte "
                       f"pages, {intact['data']} as {PAGE_DATA_SIZE}-byte pages")
+    found = _first_page_off_grid(path, size)
+    if found is not None:
+        at, with_ecc = found
+        if with_ecc:
+            return "raw", f"the intact page at byte {at} is followed by its ECC"
+        return "data", f"the intact page at byte {at} is not followed by its ECC"
     return "raw", "assumed: neither the file size nor the first pages tell"
+
+
+def _first_page_off_grid(path: Path, size: int) -> tuple[int, bool] | None:
+    """The first intact main area anywhere in the first pages of the file, and whether
+    its BCH parity follows it (as in a raw page), or None."""
+    with open(path, "rb") as f:
+        buf = f.read(min(size, 4 * PAGES_PER_BLOCK * PAGE_SIZE))
+    span = PAGE_DATA_SIZE - CRC_SIZE
+    for at in _magic_offsets(buf):
+        if at + PAGE_DATA_SIZE > len(buf):
+            break
+        main = np.frombuffer(buf, np.uint8, PAGE_DATA_SIZE, at)
+        if zlib.crc32(main[:span]) != int.from_bytes(buf[at + span : at + PAGE_DATA_SIZE],
+                                                     "little"):
+            continue
+        parity = np.frombuffer(buf[at + PAGE_DATA_SIZE + ECC_OFFSET : at + PAGE_DATA_SIZE
+                                   + ECC_OFFSET + ECC_SECTORS * ECC_BYTES], np.uint8)
+        with_ecc = len(parity) == ECC_SECTORS * ECC_BYTES and np.array_equal(
+            parity, bch.encode_pages(main[None, :].copy())[0])
+        return at, with_ecc
+    return None
 
 
 # --------------------------------------------------------------------------- pages
@@ -606,9 +653,9 @@ class _Classified:
     ends: dict[int, SessionEnd]
     unc: np.ndarray                  # uncorrectable sectors of broken pages
     fixed_main: dict[int, np.ndarray] = field(default_factory=dict)  # j -> corrected main
-    corrected_bits: int = 0
-    corrected_sectors: int = 0
-    erased_flips: int = 0
+    corrected_bits: np.ndarray | None = None  # per page: bits the ECC corrected
+    corrected_sectors: np.ndarray | None = None  # per page: sectors it corrected
+    erased_flips: np.ndarray | None = None  # per erased page: its 0 bits
 
 
 def _classify(pages: np.ndarray, raw: bool, check_crc: bool, full_ecc: bool) -> _Classified:
@@ -623,6 +670,9 @@ def _classify(pages: np.ndarray, raw: bool, check_crc: bool, full_ecc: bool) -> 
     msg_keys: dict[int, str] = {}
     out = _Classified(code, cause, detail, messages, msg_keys, {}, np.zeros(0, _INDEX), {}, {},
                       unc)
+    out.corrected_bits = np.zeros(n, np.int64)
+    out.corrected_sectors = np.zeros(n, np.int64)
+    out.erased_flips = np.zeros(n, np.int64)
     if n == 0:
         return out
     magic = _u32(pages, 0)
@@ -639,7 +689,7 @@ def _classify(pages: np.ndarray, raw: bool, check_crc: bool, full_ecc: bool) -> 
     if len(suspects):
         erased, flips = _erased(pages[suspects], raw)
         code[suspects[erased]] = _ERASED_PAGE
-        out.erased_flips = int(flips.sum())
+        out.erased_flips[suspects] = flips
         suspects = suspects[~erased]
     decode = suspects[:0]
     if raw and check_crc:
@@ -676,8 +726,8 @@ def _classify(pages: np.ndarray, raw: bool, check_crc: bool, full_ecc: bool) -> 
         detail[bad, 2] = computed[bad]
     good = ok & (code == _VALID)
     corrected = np.where(good[:, None], np.maximum(nerr, 0), 0)
-    out.corrected_bits = int(corrected.sum())
-    out.corrected_sectors = int(np.count_nonzero(corrected))
+    out.corrected_bits = corrected.sum(axis=1)
+    out.corrected_sectors = np.count_nonzero(corrected, axis=1)
     is_fixed = np.zeros(n, bool)
     is_fixed[fixed] = True
     plain = np.flatnonzero(good & ~is_fixed)
@@ -838,17 +888,17 @@ class _Runs:
         cut = np.flatnonzero(np.diff(pages) != 1) + 1
         starts = np.concatenate([[0], cut])
         stops = np.concatenate([cut, [len(pages)]])
-        for a, b in zip(starts.tolist(), stops.tolist(), strict=True):
-            first, stop = int(pages[a]), int(pages[b - 1]) + 1
-            if first == self._end:  # the previous run goes on
-                if self.ends and self.ends[-1] == first:
-                    self.ends[-1] = stop
-            else:
-                self.count += 1
-                if len(self.starts) < self.keep:
-                    self.starts.append(first)
-                    self.ends.append(stop)
-            self._end = stop
+        firsts = pages[starts].astype(np.int64)
+        ends = pages[stops - 1].astype(np.int64) + 1
+        if firsts[0] == self._end:  # the previous run goes on
+            if self.ends and self.ends[-1] == firsts[0]:
+                self.ends[-1] = int(ends[0])
+            firsts, ends = firsts[1:], ends[1:]
+        self.count += len(firsts)
+        room = self.keep - len(self.starts)
+        self.starts.extend(firsts[:room].tolist())
+        self.ends.extend(ends[:room].tolist())
+        self._end = int(pages[-1]) + 1
 
     def inside(self, lo: int, hi: int) -> list[tuple[int, int]]:
         """Kept runs clipped to the open interval (lo, hi), as [start, stop)."""
@@ -928,8 +978,8 @@ class _Scanner:
         ``pos`` (after ``pos - page size``), or None."""
         p, size = self.page_size, self.src.size
         buf = self.src.read(lo, hi - lo)
-        for m in _MAGIC_RE.finditer(buf):
-            at = lo + m.start()
+        for k in _magic_offsets(buf):
+            at = lo + k
             if (at - pos) % p == 0 or at + p > size or at <= pos - p:
                 continue
             page = np.frombuffer(self.src.read(at, p), np.uint8).reshape(1, p)
@@ -995,9 +1045,10 @@ class _Scanner:
                 self.header_problems[sid] = (slot + j, c.messages[j])
         r.header_pages += int(np.count_nonzero(rows["kind"] == _HDR))
         r.end_pages += int(np.count_nonzero(rows["kind"] == _END))
-        r.corrected_bits += c.corrected_bits
-        r.corrected_sectors += c.corrected_sectors
-        r.erased_bitflips += c.erased_flips
+        r.intact_data_pages += int(np.count_nonzero(rows["kind"] == _DATA))
+        r.corrected_bits += int(c.corrected_bits[:keep].sum())
+        r.corrected_sectors += int(c.corrected_sectors[:keep].sum())
+        r.erased_bitflips += int(c.erased_flips[:keep].sum())
         code = c.code[:keep]
         sid = np.full(keep, -1, np.int64)
         sid[local] = rows["session_id"]
@@ -1358,10 +1409,12 @@ class ImageScan:
         r.records = chosen.records if chosen is not None else 0
         r.missing_page_seqs = chosen.missing_page_seqs if chosen is not None else 0
         if chosen is not None and chosen.header is None:
-            r.warn("no intact session header" + (f" ({chosen.header_problem})"
-                                                 if chosen.header_problem else "")
-                   + ": calibration unknown, records decoded from the data pages' record "
-                   "size")
+            text = ("no intact session header" + (f" ({chosen.header_problem})"
+                                                  if chosen.header_problem else "")
+                    + ": calibration unknown, records decoded from the data pages' record "
+                    "size")
+            if text not in r.errors:
+                r.warn(text)
         return chosen
 
     def iter_records(self, session: SessionInfo, chunk_pages: int = 4096

@@ -138,7 +138,9 @@ def test_analyze_decodes_the_chosen_session(tmp_path, capsys):
     assert main(["analyze", "--no-truth", "--no-progress", "--session", "0x00000045", "-o",
                  str(out), str(path)]) == 0
     text = capsys.readouterr().out
-    assert text.startswith("session 0x00000045 (as asked): ")
+    assert text.startswith("256 pages: 2 header, 6 data, 1 end, 182 erased, 1 bad; session "
+                           "0x00000045: 3 data pages, 126 records\nsession 0x00000045 (as "
+                           "asked)\n")
     assert json.loads((out / "report.json").read_text())["decode"]["records"] == 126
     assert main(["analyze", "--session", "0x99", str(path)]) == 2
     err = capsys.readouterr().err

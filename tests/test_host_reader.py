@@ -24,7 +24,13 @@ from odoscope.host.image import (
     pack_data_pages,
     write_image,
 )
-from odoscope.host.reader import KEEP_PROBLEMS, iter_record_chunks, read_image, scan_image
+from odoscope.host.reader import (
+    KEEP_PROBLEMS,
+    DecodeReport,
+    iter_record_chunks,
+    read_image,
+    scan_image,
+)
 
 P = F.PAGE_SIZE
 SMALL = F.NandGeometry(blocks=8)
@@ -232,6 +238,26 @@ def test_pages_of_another_session_are_a_session_of_their_own(tmp_path):
     assert image.report.selection == ("no complete session among 2: the one with the most data "
                                       "pages, with a header")
     assert len(read_image(path, session=1).records) == 10
+
+
+def test_without_the_crc_check_every_page_with_a_known_magic_is_taken(tmp_path):
+    h = header()
+    rec = records(h, 42 * 3)
+    path = write(tmp_path, h, rec, layout="data")
+    flip_bits(path, 2, [8 * 100 + 3], size=F.PAGE_DATA_SIZE)
+    assert len(read_image(path).records) == 42 * 2
+    trusted = read_image(path, check_crc=False)
+    assert len(trusted.records) == 42 * 3 and trusted.report.n_bad_pages == 0
+
+
+def test_iter_record_chunks_fills_the_report_before_the_first_chunk(tmp_path):
+    h = header()
+    path = write(tmp_path, h, records(h, 42 * 3))
+    report = DecodeReport()
+    chunks = iter_record_chunks(path, report=report)
+    _, first = next(chunks)
+    assert report.records == 42 * 3 and report.session_id == 0xC0FFEE
+    assert len(first) == 42 * 3 and report.sessions[0].complete
 
 
 def test_empty_or_tiny_file_is_a_clear_error(tmp_path):
@@ -889,3 +915,14 @@ def test_much_damage_keeps_intact_pages_and_reports_damaged_ones(data):
 @given(st.data())
 def test_any_damage_longer_run(data):
     check_any_damage(data, data.draw(st.sampled_from(["raw", "data"])), max_ops=8)
+
+
+def test_a_shifted_page_is_found_right_after_a_partial_magic(tmp_path):
+    # found by the damage property: "OD" + "ODOD...": the magics overlap
+    pages, _, _, per_page = base_image("raw", 1)
+    path = tmp_path / "odod.img"
+    path.write_bytes(pages[3][:2] + pages[2] + pages[1])
+    image = read_image(path, session=0)
+    assert image.report.layout == "raw"
+    assert np.array_equal(image.records, np.concatenate(per_page[:2]))
+    assert image.report.realigned == 1 and image.report.n_bad_pages == 0
