@@ -27,20 +27,13 @@ def require(sim: str) -> None:
         pytest.fail(f"{sim} is not installed here: make test installs it")
 
 
-#: rtl/verilator_waivers.vlt scopes its waivers of Yosys' write_verilog patterns to the
-#: core's file names; the same rules, as metacomments at the top of this design.
-LINT_WAIVERS = "".join(f"/* verilator lint_off {rule} */\n" for rule in (
-    "DECLFILENAME", "UNUSED", "PROCASSINIT", "WIDTH", "CASEINCOMPLETE"))
-
-
 def controller_verilog() -> str:
     """Verilog of the controller as tests/cocotb_nand.py expects it."""
     if str(HERE) not in sys.path:
         sys.path.insert(0, str(HERE))
     from cocotb_nand import CONTROLLER
 
-    return LINT_WAIVERS + verilog.convert(NandController(**CONTROLLER), name=TOP,
-                                          emit_src=False)
+    return verilog.convert(NandController(**CONTROLLER), name=TOP, emit_src=False)
 
 
 @pytest.mark.parametrize("sim", hdl.SIMULATORS)
