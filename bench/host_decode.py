@@ -9,7 +9,7 @@ Run by ``make bench``. Prints a markdown table for docs/BENCHMARKS.md.
   then the records in page_seq order), as a ratio against reading the same file with
   numpy and summing it, measured side by side in one run (best of 3 each, file in the
   page cache for both); and the same with ``full_ecc`` (the ECC of every page decoded);
-- peak memory (ru_maxrss) of a process that decodes the whole image chunk by chunk;
+- peak memory (VmHWM) of a process that decodes the whole image chunk by chunk;
 - curvature throughput, samples per second, for 3 and 8 odometers;
 - the golden model on 10 laps of the paper's test circuit (simulated counts in).
 """
@@ -97,6 +97,20 @@ def decode_all(path: Path, full_ecc: bool = False) -> reader.DecodeReport:
     return report
 
 
+def peak_rss_kib() -> int:
+    """Peak resident memory of this process, KiB: VmHWM where Linux has it (ru_maxrss
+    keeps the high-water mark of the parent across fork and exec, so a child started by
+    a big parent would report the parent's), else ru_maxrss."""
+    try:
+        with open("/proc/self/status") as f:
+            for line in f:
+                if line.startswith("VmHWM:"):
+                    return int(line.split()[1])
+    except OSError:
+        pass
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+
+
 def best_of(fn, *args, repeat: int = 3) -> float:
     times = []
     for _ in range(repeat):
@@ -113,7 +127,7 @@ def main() -> None:
     args = p.parse_args()
     if args.peak_memory_child:
         r = decode_all(args.peak_memory_child)
-        print(r.records, resource.getrusage(resource.RUSAGE_SELF).ru_maxrss)
+        print(r.records, peak_rss_kib())
         return
     BUILD.mkdir(parents=True, exist_ok=True)
     path = image_path(args.km)
@@ -144,7 +158,7 @@ def main() -> None:
         ("decode / numpy ratio", f"{t_dec_s / t_np_s:.2f} (goal <= 3)"),
         ("decode with the ECC of every page (full_ecc)",
          f"{t_full_s:.2f} s, ratio {t_full_s / t_np_s:.1f}"),
-        ("decode peak memory (ru_maxrss)", f"{peak_mb:.0f} MB (goal < 1000)"),
+        ("decode peak memory (VmHWM of a child process)", f"{peak_mb:.0f} MB (goal < 1000)"),
     ]
     rng = np.random.default_rng(1)
     for n in (3, 8):

@@ -40,8 +40,6 @@ from .format import (
     PAGE_DATA_SIZE,
     PAGE_FLAG_LAST,
     PAGE_SIZE,
-    SESSION_END,
-    SESSION_HEADER,
     EndFlag,
     NandGeometry,
     SessionEnd,
@@ -444,7 +442,3 @@ def write_image(path: str | Path, header: SessionHeader, records: np.ndarray, *,
     flash = FlashImage()
     flash.append_session(header, records, session_id=header.session_id, end=end)
     return flash.dump(path, layout)
-
-
-assert SESSION_HEADER.size < PAGE_DATA_SIZE - CRC_SIZE
-assert SESSION_END.size < PAGE_DATA_SIZE - CRC_SIZE

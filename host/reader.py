@@ -110,17 +110,18 @@ CAUSES = {
 _HDR, _DATA, _END = 0, 1, 2
 _KIND_NAMES = ("session header", "data page", "session-end page")
 _MAGICS = np.array([SESSION_MAGIC, DATA_MAGIC, SESSION_END_MAGIC], np.uint32)
-_MAGIC_TAILS = frozenset(b"SDE")
+_MAGIC_TAILS = np.frombuffer(b"SDE", np.uint8)
 
 
-def _magic_offsets(buf: bytes) -> Iterator[int]:
+def _magic_offsets(buf: bytes) -> list[int]:
     """Every offset in ``buf`` where a page magic (``ODOS``, ``ODOD``, ``ODOE``) starts,
     overlapping ones included (``ODODOD`` holds two)."""
-    i = buf.find(b"ODO")
-    while 0 <= i:
-        if i + 3 < len(buf) and buf[i + 3] in _MAGIC_TAILS:
-            yield i
-        i = buf.find(b"ODO", i + 1)
+    a = np.frombuffer(buf, np.uint8)
+    if len(a) < 4:
+        return []
+    at = np.flatnonzero(a[:-3] == ord("O"))
+    at = at[(a[at + 1] == ord("D")) & (a[at + 2] == ord("O")) & np.isin(a[at + 3], _MAGIC_TAILS)]
+    return at.tolist()
 
 _VALID, _ERASED_PAGE, _BROKEN = 0, 1, 2
 # broken-page causes (codes of the classification arrays)
@@ -1343,7 +1344,8 @@ class _Planner:
         for s in sessions:
             for a, b in self.sc.erased.inside(s.first_page, s.last_page):
                 pages = np.arange(a, b)
-                pages = pages[[p // PAGES_PER_BLOCK not in self.marked for p in pages.tolist()]]
+                if self.marked:
+                    pages = pages[~np.isin(pages // PAGES_PER_BLOCK, list(self.marked))]
                 self.log.add_pages("erased", pages, lambda i, s=s: (
                     f"erased, inside session 0x{s.session_id:08X} (its pages "
                     f"{s.first_page}..{s.last_page})"))
@@ -1393,8 +1395,6 @@ class ImageScan:
         self.sessions = sessions
         self.layout = scanner.report.layout
         self.page_size = scanner.page_size
-        self._raw = scanner.raw
-        self._check_crc = scanner.check_crc
         self._fixed_main = scanner.fixed_main
 
     def select(self, session: int | None = None) -> SessionInfo | None:
@@ -1420,7 +1420,8 @@ class ImageScan:
     def iter_records(self, session: SessionInfo, chunk_pages: int = 4096
                      ) -> Iterator[np.ndarray]:
         """The records of ``session``'s data pages in page_seq order, at most
-        ``chunk_pages`` pages at a time."""
+        ``chunk_pages`` pages at a time. Raises FormatError if the file was shortened
+        since the scan."""
         rows = session._rows
         if rows is None or len(rows) == 0 or session.record_size is None:
             return
@@ -1429,10 +1430,13 @@ class ImageScan:
         rpp = records_per_page(rs)
         h = DATA_PAGE_HEADER.size
         p = self.page_size
-        for start in range(0, len(rows), max(int(chunk_pages), 1)):
-            batch = rows[start : start + chunk_pages]
+        step = max(int(chunk_pages), 1)
+        for start in range(0, len(rows), step):
+            batch = rows[start : start + step]
             body = np.empty((len(batch), rpp * rs), np.uint8)
             offsets = batch["offset"]
+            if _file_size(self.path) < int(offsets.max()) + p:
+                raise FormatError(f"{self.path}: shorter than when it was scanned")
             cuts = np.flatnonzero(np.diff(offsets) != p) + 1
             for a, b in zip(np.concatenate([[0], cuts]).tolist(),
                             np.concatenate([cuts, [len(batch)]]).tolist(), strict=True):

@@ -535,9 +535,11 @@ def test_info_json_of_a_3_gb_sparse_image_stays_small_and_quick(tmp_path):
     write_image(path, h, records(h, 42 * 2))
     with open(path, "r+b") as f:
         f.truncate(3 * 2**30)  # 1.6 GB of memory and minutes before
-    code = ("import resource, sys; from odoscope.host.cli import main; "
+    # VmHWM: ru_maxrss would keep the pytest process's high-water mark across the exec
+    code = ("import sys; from odoscope.host.cli import main; "
             "sys.stdout = open('/dev/null', 'w'); main(['info', '--json', sys.argv[1]]); "
-            "print(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss, file=sys.stderr)")
+            "print([l.split()[1] for l in open('/proc/self/status') if l.startswith('VmHWM')]"
+            "[0], file=sys.stderr)")
     t = time.perf_counter()
     proc = subprocess.run([sys.executable, "-c", code, str(path)], capture_output=True,
                           text=True, check=True)
@@ -888,7 +890,7 @@ def check_any_damage(data, layout: str, max_ops: int) -> None:
             not session.complete or session.header is None
 
 
-HYPOTHESIS = settings(deadline=None, max_examples=700,
+HYPOTHESIS = settings(deadline=None, max_examples=1000,
                       suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large])
 
 
@@ -904,7 +906,7 @@ def test_any_damage_to_a_data_dump_keeps_intact_pages_and_reports_damaged_ones(d
     check_any_damage(data, "data", max_ops=3)
 
 
-@settings(HYPOTHESIS, max_examples=500)
+@settings(HYPOTHESIS, max_examples=600)
 @given(st.data())
 def test_much_damage_keeps_intact_pages_and_reports_damaged_ones(data):
     check_any_damage(data, data.draw(st.sampled_from(["raw", "data"])), max_ops=8)
