@@ -76,6 +76,23 @@ def make_image(path: Path, km: float, n_odometers: int) -> tuple[int, int]:
     return n_records, flips
 
 
+def junk_image(path: Path, n_pages: int = 200_000) -> Path:
+    """One short session followed by ``n_pages`` pages, every other one erased and the
+    others of an unknown magic: the bad-page bookkeeping must stay linear."""
+    if path.exists() and path.stat().st_size > n_pages * fmt.PAGE_SIZE:
+        return path
+    h = fmt.SessionHeader(3, 800, (80000.0,) * 3, (0.0, 120.0, 240.0), 0.1365)
+    recs = np.zeros(84, h.record.dtype)
+    recs["sample_index"] = np.arange(84)
+    image.write_image(path, h, recs)
+    block = np.full((10_000, fmt.PAGE_SIZE), 0xFF, np.uint8)
+    block[::2, :4] = 0
+    with open(path, "ab") as f:
+        for _ in range(n_pages // len(block)):
+            f.write(block.tobytes())
+    return path
+
+
 def numpy_read_sum(path: Path) -> int:
     total = 0
     block = 64 << 20
@@ -160,6 +177,13 @@ def main() -> None:
          f"{t_full_s:.2f} s, ratio {t_full_s / t_np_s:.1f}"),
         ("decode peak memory (VmHWM of a child process)", f"{peak_mb:.0f} MB (goal < 1000)"),
     ]
+    junk = junk_image(BUILD / "junk-422mb.img")
+    numpy_read_sum(junk)
+    t_np_junk = best_of(numpy_read_sum, junk)
+    t_junk = best_of(reader.read_image, junk)
+    rows.append((f"image of {junk.stat().st_size / 1e6:,.0f} MB, one session then pages "
+                 "half erased, half of unknown magic: decode / numpy ratio",
+                 f"{t_junk:.2f} s / {t_np_junk:.2f} s = {t_junk / t_np_junk:.1f}"))
     rng = np.random.default_rng(1)
     for n in (3, 8):
         d = 0.01 + rng.normal(0, 1e-4, (10_000_000, n))
