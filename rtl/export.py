@@ -1,6 +1,9 @@
 """Verilog export of the gateware: ``make verilog`` writes build/verilog/.
 
-For each top: ``<name>.v`` (Amaranth's built-in Yosys, no system Yosys needed) and
+Tops: ``odoscope_core`` (the sampling core: encoders and IMU in, record stream out) and
+``odoscope_recorder`` (sampling core, page writer and NAND controller: encoders and IMU
+in, NAND pins out; docs/nand.md), each for 3 odometers and as ``<top>_8`` for 8. For
+each top: ``<name>.v`` (Amaranth's built-in Yosys, no system Yosys needed) and
 ``<name>.ports.json`` (every port: name, direction, width, and for a struct-shaped port
 such as ``records__payload`` or ``imu__payload`` its fields: name, bit offset, width), so
 a board integrator or a testbench can see the interface without reading the Verilog.
@@ -17,8 +20,9 @@ from amaranth.hdl import Shape
 from amaranth.lib import data, wiring
 
 from .core import SamplingCore
+from .recorder import recorder_verilog
 
-__all__ = ["core_verilog", "ports_of", "write_top"]
+__all__ = ["TOPS", "core_verilog", "ports_of", "write_top"]
 
 
 def core_verilog(n_odometers: int = 3, **kwargs) -> tuple[str, SamplingCore]:
@@ -48,15 +52,20 @@ def ports_of(component: wiring.Component) -> list[dict]:
     return ports
 
 
-def write_top(out_dir: Path, n_odometers: int) -> Path:
-    """Write ``odoscope_core[_N].v`` and its ports JSON; returns the Verilog path."""
+#: The tops ``make verilog`` writes: name -> function giving (Verilog, component).
+TOPS = {"odoscope_core": core_verilog, "odoscope_recorder": recorder_verilog}
+
+
+def write_top(out_dir: Path, n_odometers: int, top: str = "odoscope_core") -> Path:
+    """Write ``<top>[_N].v`` (``_N`` unless 3 odometers) and its ports JSON; returns the
+    Verilog path."""
     out_dir.mkdir(parents=True, exist_ok=True)
-    text, core = core_verilog(n_odometers)
-    stem = "odoscope_core" if n_odometers == 3 else f"odoscope_core_{n_odometers}"
+    text, component = TOPS[top](n_odometers)
+    stem = top if n_odometers == 3 else f"{top}_{n_odometers}"
     path = out_dir / f"{stem}.v"
     path.write_text(text)
     (out_dir / f"{stem}.ports.json").write_text(json.dumps(
-        {"top": "odoscope_core", "n_odometers": n_odometers, "ports": ports_of(core)},
+        {"top": top, "n_odometers": n_odometers, "ports": ports_of(component)},
         indent=2) + "\n")
     return path
 
@@ -65,9 +74,11 @@ def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--out", type=Path, default=Path("build/verilog"))
     p.add_argument("--odometers", type=int, nargs="+", default=[3, 8])
+    p.add_argument("--top", choices=sorted(TOPS), nargs="+", default=sorted(TOPS))
     args = p.parse_args(argv)
-    for n in args.odometers:
-        print(f"wrote {write_top(args.out, n)}")
+    for top in args.top:
+        for n in args.odometers:
+            print(f"wrote {write_top(args.out, n, top)}")
     return 0
 
 
