@@ -71,11 +71,27 @@ class Probe:
         self.chip = chip
         self.events: list[tuple[float, str, int]] = []
         self.we_n = self.ce_n = self.rb_n = 1
+        #: data input cycles that follow one another: how many at each interval (ns)
+        #: between their WE# rising edges
+        self.din_intervals: dict[float, int] = {}
+        self._last_din: float | None = None
+        self._after_addr = False
 
     def step(self, t, ce_n, cle, ale, we_n, re_n, wp_n, io):
         out, rb_n = self.chip.step(t, ce_n, cle, ale, we_n, re_n, wp_n, io)
-        if we_n and not self.we_n and cle and not ce_n:
-            self.events.append((t, "cmd", io if io is not None else -1))
+        if we_n and not self.we_n and not ce_n:  # a latch edge
+            if cle:
+                self.events.append((t, "cmd", io if io is not None else -1))
+                self._last_din, self._after_addr = None, False
+            elif ale:
+                self._last_din, self._after_addr = None, True
+            else:
+                if self._after_addr:  # the first data byte after the address
+                    self.events.append((t, "din0", 0))
+                elif self._last_din is not None:
+                    dt = round(t - self._last_din, 1)
+                    self.din_intervals[dt] = self.din_intervals.get(dt, 0) + 1
+                self._last_din, self._after_addr = t, False
         if ce_n != self.ce_n:
             self.events.append((t, "ce", ce_n))
         if rb_n != self.rb_n:
@@ -235,7 +251,8 @@ def page_timeline(events: list[tuple[float, str, int]]) -> list[dict]:
     cur: dict | None = None
     for t, kind, v in events:
         if kind == "ce" and v == 0:
-            cur = {"cmds": [], "start": None, "confirm": None, "ready": None, "low": t}
+            cur = {"cmds": [], "start": None, "din0": None, "confirm": None, "ready": None,
+                   "low": t}
         elif cur is None:
             continue
         elif kind == "cmd":
@@ -244,6 +261,8 @@ def page_timeline(events: list[tuple[float, str, int]]) -> list[dict]:
                 cur["start"] = t
             if v in (onfi.CMD_PROGRAM_2, onfi.CMD_ERASE_2, onfi.CMD_READ_2):
                 cur["confirm"] = t
+        elif kind == "din0" and cur["din0"] is None:
+            cur["din0"] = t
         elif kind == "rb" and v == 1 and cur["confirm"] is not None and cur["ready"] is None:
             cur["ready"] = t
         elif kind == "ce" and v == 1:
@@ -285,8 +304,9 @@ async def test_saturated(dut):
         "sd": sd, "t_ready_ns": t_ready, "t_arm_ns": t_arm, "t_stop_ns": t_stop,
         "t_end_ns": t_end, "wall_s": wall, "timing_mode": mode,
         "counters": b.counters(), "flash": b.check_flash(),
-        "ops": [{k: o[k] for k in ("op", "start", "confirm", "ready", "end", "low")}
+        "ops": [{k: o[k] for k in ("op", "start", "din0", "confirm", "ready", "end", "low")}
                 for o in ops if o["op"] in ("program", "erase")],
+        "din_intervals": {str(k): v for k, v in sorted(b.probe.din_intervals.items())},
         "nand_steps": b.model.steps,
     })
 

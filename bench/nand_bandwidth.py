@@ -96,7 +96,9 @@ def breakdown(r: dict) -> dict:
     gaps = sum(o["start"] - prev["end"] for prev, o in zip(ops[first - 1:last - 1], window,
                                                             strict=True))
     phases = {
-        "data load (80h .. 10h)": sum(o["confirm"] - o["start"] for o in progs) / p,
+        "command, address, tADL (80h .. first data byte)":
+            sum(o["din0"] - o["start"] for o in progs) / p,
+        "data load (first data byte .. 10h)": sum(o["confirm"] - o["din0"] for o in progs) / p,
         "tPROG (10h .. R/B# high)": sum(o["ready"] - o["confirm"] for o in progs) / p,
         "status (R/B# high .. CE# high)": sum(o["end"] - o["ready"] for o in progs) / p,
         "erase (60h .. CE# high), per page": sum(o["end"] - o["start"] for o in ers) / p,
@@ -247,10 +249,19 @@ def report_saturated(results: dict, odometers: list[int], builds: dict, page_ns:
         print(f"| {name} | {v / 1e3:.2f} us | {100 * v / s['page_ns']:.1f} % |")
     print(f"| total | {s['page_ns'] / 1e3:.2f} us | 100 % |")
     print()
-    load = s["phases"]["data load (80h .. 10h)"]
-    print(f"Data load: {load / 1e3:.2f} us against {fmt.PAGE_SIZE} x t_WC = "
-          f"{ideal / 1e3:.2f} us ({(load - ideal) / 1e3:.2f} us of command, address, tADL "
-          f"and stalls). Each erase: {s['erase_each_ns'] / 1e3:.1f} us (R/B# low "
+    load = s["phases"]["data load (first data byte .. 10h)"]
+    r = results[f"saturated_{n0}"]
+    gaps = {float(k): v for k, v in r["din_intervals"].items()}
+    programs = sum(o["op"] == "program" for o in r["ops"])
+    stalls = {k: v for k, v in gaps.items() if k > t_wc + 0.05}
+    print(f"Data load: {load / 1e3:.2f} us from the first data byte to the 10h latch, "
+          f"against {fmt.PAGE_SIZE} x t_WC = {ideal / 1e3:.2f} us. Intervals between the "
+          f"WE# rising edges of consecutive data cycles over the run's {programs} programs: "
+          + ", ".join(f"{k:g} ns x {v:,}" for k, v in sorted(gaps.items()))
+          + (f" (per program: {sum(stalls.values()) / programs:.2f} longer than t_WC, "
+             f"{sum((k - t_wc) * v for k, v in stalls.items()) / programs / 1e3:.2f} us "
+             f"of stalls)" if stalls else "")
+          + f". Each erase: {s['erase_each_ns'] / 1e3:.1f} us (R/B# low "
           f"{s['erase_busy_ns'] / 1e3:.1f} us).")
 
 
