@@ -14,9 +14,10 @@ beyond ``max_blocks`` are not used), then every block is scanned in order:
 2. For a good block, READ of the first ``scan_bytes`` bytes of page 0: any byte other
    than FFh means the block holds data. The highest such block is the last used one.
 
-Then, inside the last used block, pages 1, 2, ... are read whole (main and spare
-areas): the first page that is all FFh is the append point (a torn page, partly
-programmed, is not erased and is skipped). A full last block, or no used block at all,
+Then, inside the last used block, the first ``scan_bytes`` bytes of pages 1, 2, ...
+are read; the first page where they are all FFh is read whole (main and spare areas):
+if it is all FFh it is the append point, else (a torn page, partly programmed) the
+search goes on after it. A full last block, or no used block at all,
 puts the append point at page 0 of the next good block. Nothing before the append
 point is ever erased or programmed again, except by erase-all.
 
@@ -75,6 +76,7 @@ class _Return(enum.Enum, shape=4):
     MARK = 6
     ERASE_ALL = 7
     READ_OUT = 8
+    FIND_WHOLE = 9
 
 
 class FlashManager(wiring.Component):
@@ -278,14 +280,23 @@ class FlashManager(wiring.Component):
                 with m.If(page == ppb):
                     seek(blk + 1, row_base + ppb, "IDLE")
                 with m.Else():
-                    issue(NandOp.READ, row_base + page, 0, PAGE_SIZE, _Return.FIND)
+                    issue(NandOp.READ, row_base + page, 0, self.scan_bytes, _Return.FIND)
 
+            # its first bytes are FFh: is the whole page (main and spare) erased?
             with m.State("FIND-CHECK"):
+                m.d.comb += self.scanning.eq(1)
+                with m.If(r_all_ff):
+                    issue(NandOp.READ, row_base + page, 0, PAGE_SIZE, _Return.FIND_WHOLE)
+                with m.Else():
+                    m.d.sync += page.eq(page + 1)
+                    m.next = "FIND-PAGE"
+
+            with m.State("FIND-WHOLE"):
                 m.d.comb += self.scanning.eq(1)
                 with m.If(r_all_ff):
                     m.d.sync += [have_target.eq(1), scanned.eq(1)]
                     m.next = "IDLE"
-                with m.Else():
+                with m.Else():  # torn: programmed in part, its first bytes left FFh
                     m.d.sync += page.eq(page + 1)
                     m.next = "FIND-PAGE"
 
@@ -457,6 +468,7 @@ class FlashManager(wiring.Component):
                             (_Return.MARK, "MARKED"),
                             (_Return.ERASE_ALL, "EA-ERASED"),
                             (_Return.READ_OUT, "IDLE"),
+                            (_Return.FIND_WHOLE, "FIND-WHOLE"),
                         ]:
                             with m.Case(r):
                                 m.next = state

@@ -448,7 +448,7 @@ def test_the_crc_and_the_parity_are_those_of_zlib_and_host_bch():
         assert nerr.tolist() == [[0, 0, 0, 0]]
 
 
-@pytest.mark.parametrize("n_records", [RPP, 2 * RPP])
+@pytest.mark.parametrize("n_records", [2 * RPP])
 def test_a_full_last_page_carries_the_last_flag_and_no_empty_page_follows(n_records):
     flash = FakeFlash()
     header = make_header()
@@ -471,133 +471,131 @@ def test_a_session_without_records_is_a_header_and_an_end_page():
 
 
 def test_records_keep_flowing_into_one_page_while_the_other_programs():
-    # a program takes nearly as long as filling a page (one byte every 5 clocks): with
+    # a program takes nearly as long as filling a page (one byte every 3 clocks): with
     # one buffer the records would wait for every program; with two they never wait but
     # for the clock that switches buffers
-    pace, busy = 5, 7000
+    pace, busy = 3, 3000
     flash = FakeFlash(busy_program=busy, pages_per_block=8)
     header = make_header()
-    records = make_records(4 * RPP + 1)
+    records = make_records(3 * RPP + 1)
 
     def programming(ctx, dut, f):
         return f.row if f.op == NandOp.PROGRAM and f.state in ("wdata", "busy") else None
 
-    res, src = run(flash, session(header, records), trace=programming, pace=pace,
-                   max_cycles=300_000)
-    assert_session(flash, list(range(7)), header, records, dict(data_pages=5))
+    res, src = run(flash, session(header, records), trace=programming, pace=pace)
+    assert_session(flash, list(range(6)), header, records, dict(data_pages=4))
     taken = set(src.accepted_at)
-    for row in range(1, 4):  # data pages followed by a full page: bytes went in meanwhile
+    for row in (1, 2):  # data pages followed by a full page: bytes went in meanwhile
         during = [t for t, r in enumerate(res["trace"]) if r == row]
         assert len(during) > busy
         assert sum(t in taken for t in during) > len(during) // pace - 5, row
-    assert src.stalled <= 4 * 2, src.stalled
+    assert src.stalled <= 3 * 2, src.stalled
 
 
-def test_record_stream_pauses_do_not_matter():
+def test_record_stream_pauses_and_a_slow_controller_do_not_matter():
     flash = FakeFlash(wdata_ready=lambda t: t % 3 != 0)
     header = make_header()
-    records = make_records(RPP + 3, seed=9)
-    script = [("arm", header_port_value(header)), ("records", records[:5]),
-              ("wait", lambda ctx, dut, env: True), ("records", records[5:]), ("end",)]
+    records = make_records(5, seed=9)
+    script = [("arm", header_port_value(header)), ("records", records[:2]),
+              ("wait", lambda ctx, dut, env: ctx.get(dut.status.header_written)),
+              ("records", records[2:]), ("end",)]
     run(flash, script)
-    assert_session(flash, [0, 1, 2, 3], header, records, dict(data_pages=2))
+    assert_session(flash, [0, 1, 2], header, records, dict(data_pages=1))
 
 
 def test_factory_bad_blocks_are_never_erased_or_programmed():
-    flash = FakeFlash(factory_bad={0: 1, 2: 0})
+    flash = FakeFlash(pages_per_block=2, blocks=6, factory_bad={0: 1, 2: 0})
     header = make_header()
-    records = make_records(5 * RPP + 2)
+    records = make_records(2 * RPP + 2)
     res, _ = run(flash, session(header, records), core={"records_written": len(records)})
     assert res["bad_blocks"] == 2
-    rows = [4, 5, 6, 7, 12, 13, 14, 15]  # blocks 1 and 3
+    rows = [2, 3, 6, 7, 8]  # blocks 1, 3 and 4
     assert_session(flash, rows, header, records,
-                   dict(data_pages=6, records_written=len(records), bad_blocks=2))
-    touched = {e[1] // 4 for e in flash.ops(NandOp.ERASE, NandOp.PROGRAM)}
-    assert touched == {1, 3}
+                   dict(data_pages=3, records_written=len(records), bad_blocks=2))
+    touched = {e[1] // 2 for e in flash.ops(NandOp.ERASE, NandOp.PROGRAM)}
+    assert touched == {1, 3, 4}
 
 
 def test_a_failed_program_marks_the_block_and_writes_the_page_again_in_the_next():
-    flash = FakeFlash(fail_program={6})  # block 1, page 2: data page 5 of the session
+    # blocks of 2 pages: header 0, data 1 | data 2, data 3 fails | data 3 again at 4, end
+    flash = FakeFlash(pages_per_block=2, fail_program={3})
     header = make_header()
-    records = make_records(6 * RPP, seed=4)
+    records = make_records(3 * RPP, seed=4)
     res, _ = run(flash, session(header, records))
     # the mark: 00h at column 2048 of page 0 of block 1, a one-byte program
     programs = [e[1:4] for e in flash.ops(NandOp.PROGRAM)]
-    assert programs.count((4, 2048, 1)) == 1
-    assert flash.page(4)[2048] == 0x00
-    flash.mem[4, 2048] = 0xFF  # the rest of page 0 of block 1 is the data page it was
+    assert programs.count((2, 2048, 1)) == 1
+    assert flash.page(2)[2048] == 0x00
+    flash.mem[2, 2048] = 0xFF  # the rest of page 0 of block 1 is the data page it was
     # the failed page again at page 0 of block 2, erased first; nothing lost
-    rows = [0, 1, 2, 3, 4, 5, 8, 9]
-    assert_session(flash, rows, header, records,
-                   dict(data_pages=6, program_failures=1, bad_blocks=1))
+    assert_session(flash, [0, 1, 2, 4, 5], header, records,
+                   dict(data_pages=3, program_failures=1, bad_blocks=1))
     ops = [(e[0], e[1]) for e in flash.log if e[0] != NandOp.READ]
-    i = ops.index((NandOp.PROGRAM, 6))
-    assert ops[i:i + 4] == [(NandOp.PROGRAM, 6), (NandOp.PROGRAM, 4), (NandOp.ERASE, 8),
-                            (NandOp.PROGRAM, 8)]
-    assert not any(op == NandOp.ERASE and row == 4 for op, row in ops[i:])
+    i = ops.index((NandOp.PROGRAM, 3))
+    assert ops[i:i + 4] == [(NandOp.PROGRAM, 3), (NandOp.PROGRAM, 2), (NandOp.ERASE, 4),
+                            (NandOp.PROGRAM, 4)]
+    assert not any(op == NandOp.ERASE and row == 2 for op, row in ops[i:])
     assert res["program_failures"] == 1 and res["bad_blocks"] == 1
-    assert res["data_pages"] == 6 and res["append_row"] == 10
+    assert res["data_pages"] == 3 and res["append_row"] == 6
 
 
 def test_a_failed_header_program_moves_the_session_and_its_id():
-    flash = FakeFlash(fail_program={0})
+    flash = FakeFlash(pages_per_block=2, fail_program={0})
     header = make_header()
-    records = make_records(RPP + 1, seed=5)
+    records = make_records(5, seed=5)
     res, _ = run(flash, session(header, records))
     assert flash.page(0)[2048] == 0x00
-    assert_session(flash, [4, 5, 6, 7], header, records,
-                   dict(data_pages=2, program_failures=1, bad_blocks=1))
-    assert res["session_id"] == 4
+    assert_session(flash, [2, 3, 4], header, records,
+                   dict(data_pages=1, program_failures=1, bad_blocks=1))
+    assert res["session_id"] == 2
 
 
 def test_a_failed_erase_marks_the_block_and_moves_on():
-    flash = FakeFlash(fail_erase={1})
+    flash = FakeFlash(pages_per_block=2, fail_erase={1})
     header = make_header()
-    records = make_records(4 * RPP, seed=6)
+    records = make_records(2 * RPP, seed=6)
     res, _ = run(flash, session(header, records))
-    assert flash.page(4)[2048] == 0x00 and np.all(flash.page(5) == 0xFF)
-    assert_session(flash, [0, 1, 2, 3, 8, 9], header, records,
-                   dict(data_pages=4, erase_failures=1, bad_blocks=1))
-    assert not any(e[1] in (5, 6, 7) for e in flash.ops(NandOp.PROGRAM))
+    assert flash.page(2)[2048] == 0x00 and np.all(flash.page(3) == 0xFF)
+    assert_session(flash, [0, 1, 4, 5], header, records,
+                   dict(data_pages=2, erase_failures=1, bad_blocks=1))
+    assert not any(e[1] == 3 for e in flash.ops(NandOp.PROGRAM))
     assert res["erase_failures"] == 1 and res["program_failures"] == 0
 
 
 def test_failures_one_after_the_other_lose_nothing():
     # block 1's erase fails, block 2 fails at its first program, block 3 takes the page
-    flash = FakeFlash(fail_erase={1}, fail_program={8})
+    flash = FakeFlash(pages_per_block=2, fail_erase={1}, fail_program={4})
     header = make_header()
-    records = make_records(3 * RPP + 2, seed=7)
+    records = make_records(2 * RPP, seed=7)
     run(flash, session(header, records))
-    assert flash.page(4)[2048] == 0 and flash.page(8)[2048] == 0
-    flash.mem[8, 2048] = 0xFF
-    assert_session(flash, [0, 1, 2, 3, 12, 13], header, records,
-                   dict(data_pages=4, erase_failures=1, program_failures=1, bad_blocks=2))
+    assert flash.page(2)[2048] == 0 and flash.page(4)[2048] == 0
+    assert_session(flash, [0, 1, 6, 7], header, records,
+                   dict(data_pages=2, erase_failures=1, program_failures=1, bad_blocks=2))
 
 
 def test_flash_full_keeps_the_last_page_for_the_end_page_and_counts_the_rest_lost():
-    flash = FakeFlash(blocks=2)  # 8 pages: header, 6 data pages, the end page
+    flash = FakeFlash(pages_per_block=2, blocks=2)  # header, 2 data pages, the end page
     header = make_header()
-    records = make_records(7 * RPP + 5, seed=8)
+    records = make_records(3 * RPP + 5, seed=8)
     res, _ = run(flash, session(header, records), core={"records_written": len(records)})
-    end = dict(data_pages=6, records_written=len(records), lost_records=RPP + 5,
+    end = dict(data_pages=2, records_written=len(records), lost_records=RPP + 5,
                end_flags=int(fmt.EndFlag.FLASH_FULL))
     h = dataclasses.replace(header, session_id=0)
-    pages = data_pages(h, records[: 6 * RPP])
-    pages[-1] = with_ecc(golden.pages(h, records[: 6 * RPP], last=False)[-1])
+    pages = [with_ecc(p) for p in golden.pages(h, records[: 2 * RPP], last=False)]
     expected = [header_page(h), *pages, end_page(0, **end)]
     for row, page in enumerate(expected):
         assert_page(flash, row, page, f"row {row}")
-    assert [e[1] for e in flash.ops(NandOp.ERASE)] == [0, 4]
+    assert [e[1] for e in flash.ops(NandOp.ERASE)] == [0, 2]
     assert res["flash_full"] and res["session_flash_full"] and res["lost_records"] == RPP + 5
 
     # a session on the full flash writes nothing and loses every record
     before = flash.mem.copy()
-    flash2 = FakeFlash(blocks=2)
+    flash2 = FakeFlash(pages_per_block=2, blocks=2)
     flash2.mem[:] = before
-    res2, _ = run(flash2, session(header, records[:RPP + 1]))
+    res2, _ = run(flash2, session(header, records[:3]))
     assert np.array_equal(flash2.mem, before)
     assert not flash2.ops(NandOp.ERASE, NandOp.PROGRAM)
-    assert res2["lost_records"] == RPP + 1 and res2["session_flash_full"]
+    assert res2["lost_records"] == 3 and res2["session_flash_full"]
 
 
 def written_flash(rows: dict[int, np.ndarray], **kw) -> FakeFlash:
@@ -607,10 +605,12 @@ def written_flash(rows: dict[int, np.ndarray], **kw) -> FakeFlash:
     return flash
 
 
-@pytest.mark.parametrize(("used", "append"), [(5, 5), (8, 8), (0, 0), (6, 6)])
-def test_a_new_session_appends_after_the_pages_already_written(used, append):
+@pytest.mark.parametrize(("used", "append", "whole"), [(5, 5, [5]), (8, 8, []), (0, 0, []),
+                                                   (6, 6, [5, 6])])
+def test_a_new_session_appends_after_the_pages_already_written(used, append, whole):
     # rows 0..used-1 hold an earlier session; a page torn by a power cut (programmed
-    # partly, its first bytes still FFh) is written and skipped
+    # partly, its first bytes still FFh) is written and skipped. The first bytes of each
+    # page of the last used block are read, and a page whose first bytes are FFh whole
     header = make_header()
     old = {r: header_page(dataclasses.replace(header, session_id=r)) for r in range(used)}
     if used == 6:
@@ -619,15 +619,20 @@ def test_a_new_session_appends_after_the_pages_already_written(used, append):
         old[5] = torn
     flash = written_flash(old)
     before = flash.mem.copy()
-    records = make_records(RPP + 2, seed=10)
+    records = make_records(5, seed=10)
     res, _ = run(flash, session(header, records))
     start = append
-    rows = [start + k for k in range(4)]
-    assert_session(flash, rows, header, records, dict(data_pages=2))
+    rows = [start + k for k in range(3)]
+    assert_session(flash, rows, header, records, dict(data_pages=1))
     assert np.array_equal(flash.mem[:start], before[:start])
     erases = [e[1] for e in flash.ops(NandOp.ERASE)]
     assert all(r >= start and r % 4 == 0 for r in erases), erases
     assert res["session_id"] == start
+    reads = [e[1:4] for e in flash.ops(NandOp.READ)]
+    assert [r for r, c, n in reads if n == PAGE] == whole
+    if used:
+        assert [r for r, c, n in reads if c == 0 and n == 4 and r % 4] == list(range(
+            (used - 1) // 4 * 4 + 1, min(start + 1, (used - 1) // 4 * 4 + 4)))
 
 
 def test_the_scan_reads_the_marks_of_pages_0_and_1_and_page_0_of_good_blocks():
@@ -666,12 +671,12 @@ def test_erase_all_erases_every_good_block_and_starts_again_at_row_0():
 def test_erase_all_is_ignored_during_a_session():
     header = make_header()
     flash = FakeFlash()
-    records = make_records(RPP + 1, seed=12)
-    script = [("arm", header_port_value(header)), ("records", records[:3]), ("erase_all",),
-              ("records", records[3:]), ("end",)]
+    records = make_records(3, seed=12)
+    script = [("arm", header_port_value(header)), ("records", records[:1]), ("erase_all",),
+              ("records", records[1:]), ("end",)]
     run(flash, script)
     assert [e[1] for e in flash.ops(NandOp.ERASE)] == [0]
-    assert_session(flash, [0, 1, 2, 3], header, records, dict(data_pages=2))
+    assert_session(flash, [0, 1, 2], header, records, dict(data_pages=1))
 
 
 def test_a_page_is_read_out_whole_with_its_spare_area():

@@ -1,0 +1,67 @@
+"""cocotb on the generated Verilog of the recorder (sampling core, page writer, NAND
+controller), Icarus and Verilator, against the NAND model: every scenario of
+tests/cocotb_recorder.py, the chip's raw dump decoded by the host reader and compared
+with the golden model.
+
+``SEED=n`` picks the random stimulus (printed on failure), ``RECORDS=n`` the length of
+the long scenario; ``WAVES=1`` writes traces to build/waves/.
+"""
+
+import os
+import sys
+from pathlib import Path
+
+import pytest
+
+from odoscope.sim import hdl
+
+HERE = Path(__file__).resolve().parent
+SIMS = hdl.available_simulators()
+TOP = "odoscope_recorder"
+SCENARIOS = [
+    "test_thousands_of_records_with_bad_blocks_and_failures",
+    "test_bit_flips_are_corrected_up_to_the_limit_and_reported_beyond",
+    "test_power_cuts_lose_only_what_was_not_programmed",
+    "test_flash_full_stops_cleanly_and_counts_the_lost_records",
+    "test_a_corrupt_first_parameter_page_copy_is_survived",
+    "test_two_sessions_append_in_one_flash",
+]
+#: Sizes per simulator (Icarus runs this design about 3x slower): records of the long
+#: scenario, power cuts. ``RECORDS=n`` in the environment overrides both.
+SIZES = {"icarus": {"RECORDS": "600", "CUTS": "2"},
+         "verilator": {"RECORDS": "1500", "CUTS": "3"}}
+#: rtl/verilator_waivers.vlt scopes its waivers of Yosys' write_verilog patterns to the
+#: core's file names; the same rules, as metacomments at the top of this design.
+LINT_WAIVERS = "".join(f"/* verilator lint_off {rule} */\n" for rule in (
+    "DECLFILENAME", "UNUSED", "PROCASSINIT", "WIDTH", "CASEINCOMPLETE"))
+
+
+def require(sim: str) -> None:
+    """Fail when ``sim`` is missing, unless make test could not install it (no root)."""
+    if sim not in SIMS:
+        if sim in os.environ.get("ODOSCOPE_UNINSTALLABLE", "").split():
+            pytest.skip(f"{sim} is not installed and make test could not install it (no root)")
+        pytest.fail(f"{sim} is not installed here: make test installs it")
+
+
+def recorder_text() -> str:
+    if str(HERE) not in sys.path:
+        sys.path.insert(0, str(HERE))
+    from cocotb_recorder import RECORDER
+
+    from odoscope.rtl.recorder import recorder_verilog
+
+    return LINT_WAIVERS + recorder_verilog(**RECORDER)[0]
+
+
+@pytest.mark.parametrize("scenario", SCENARIOS)
+@pytest.mark.parametrize("sim", hdl.SIMULATORS)
+def test_recorder_on_the_nand_model(sim, scenario):
+    require(sim)
+    runner, build_dir = hdl.build(sim, recorder_text(), TOP, "recorder")
+    seed = os.environ.get("SEED", "1")
+    print(f"SEED={seed}")
+    env = {"SEED": seed, **SIZES[sim]}
+    if "RECORDS" in os.environ:
+        env["RECORDS"] = os.environ["RECORDS"]
+    hdl.run(runner, build_dir, TOP, "cocotb_recorder", HERE, env, testcase=scenario)
