@@ -1,7 +1,8 @@
 """PageWriter in amaranth.sim against a scripted fake of the NAND controller's command
 port: the pages it programs, byte for byte, against the host's packing of the same
-records (odoscope.host.image / sim.golden.pages), CRC-32 and BCH parity against
-host.bch; double buffering; session header and end pages; factory bad blocks, program
+records (odoscope.host.image, which sim.golden.pages uses) and whole flashes against
+the host's flash model (host.image.FlashImage), CRC-32 and BCH parity against
+zlib and host.bch; double buffering; session header and end pages; factory bad blocks, program
 and erase failures, flash full, the append point after a restart, erase-all, read-out.
 
 The fake (:class:`FakeFlash`) is a flash at the command level: pages of 2112 bytes,
@@ -12,14 +13,15 @@ program or erase report FAIL, and every command is logged.
 from __future__ import annotations
 
 import dataclasses
+import zlib
 
 import numpy as np
 import pytest
 from amaranth.sim import Simulator
 
-from odoscope.host import bch
+from odoscope.host import bch, image
 from odoscope.host import format as fmt
-from odoscope.host.format import SessionHeader
+from odoscope.host.format import NandGeometry, SessionEnd, SessionHeader
 from odoscope.rtl.nand_interface import NandOp
 from odoscope.rtl.page_writer import PageWriter
 from odoscope.sim import golden
@@ -32,53 +34,31 @@ PAGE = fmt.PAGE_SIZE
 
 
 # ----------------------------------------------------------------------------- reference
-
-
-def with_ecc(page: np.ndarray) -> np.ndarray:
-    """``page`` (2112 bytes) with the BCH parity of its main area in the spare area."""
-    page = page.copy()
-    ecc = bch.encode_pages(page[None, : fmt.PAGE_DATA_SIZE])[0]
-    page[fmt.PAGE_DATA_SIZE + fmt.ECC_OFFSET : fmt.PAGE_DATA_SIZE + fmt.ECC_OFFSET + 52] = ecc
-    return page
-
-
-def finish(page: np.ndarray) -> np.ndarray:
-    main = page[: fmt.PAGE_DATA_SIZE]
-    crc = zlib_crc(main[: fmt.PAGE_DATA_SIZE - fmt.CRC_SIZE])
-    page[fmt.PAGE_DATA_SIZE - fmt.CRC_SIZE : fmt.PAGE_DATA_SIZE] = np.frombuffer(
-        crc.to_bytes(4, "little"), np.uint8)
-    return with_ecc(page)
+# The pages are the host image writer's (odoscope.host.image): CRC-32 and BCH parity
+# filled, unused bytes FFh.
 
 
 def zlib_crc(data: np.ndarray) -> int:
-    import zlib
-
     return zlib.crc32(data.tobytes()) & 0xFFFFFFFF
 
 
 def end_page(session_id: int, **values) -> np.ndarray:
     """The session-end page the writer should program."""
-    rec = np.zeros((), fmt.SESSION_END.dtype)
-    rec["magic"] = fmt.SESSION_END_MAGIC
-    rec["format_version"] = fmt.FORMAT_VERSION
-    rec["header_size"] = fmt.SESSION_END.size
-    rec["session_id"] = session_id
-    rec["n_odometers"] = N
-    for k, v in values.items():
-        rec[k] = v
-    page = np.full(PAGE, fmt.ERASED, np.uint8)
-    page[: fmt.SESSION_END.size] = np.frombuffer(rec.tobytes(), np.uint8)
-    return finish(page)
+    counters = dict(data_pages=0, samples=0, records_written=0)
+    counters.update(values)
+    if "qep_error_counts" in counters:
+        counters["qep_error_counts"] = tuple(counters["qep_error_counts"][:N])
+    return image.build_end_page(SessionEnd(session_id=session_id, n_odometers=N, **counters))
 
 
 def header_page(header: SessionHeader) -> np.ndarray:
-    page = np.full(PAGE, fmt.ERASED, np.uint8)
-    page[: fmt.SESSION_HEADER.size] = np.frombuffer(header.pack().tobytes(), np.uint8)
-    return finish(page)
+    return image.build_header_page(header)
 
 
-def data_pages(header: SessionHeader, records: np.ndarray) -> list[np.ndarray]:
-    return [with_ecc(p) for p in golden.pages(header, records, last=True)]
+def data_pages(header: SessionHeader, records: np.ndarray, last=True) -> list[np.ndarray]:
+    pages = image.pack_data_pages(header, records, last=last)
+    assert np.array_equal(pages, golden.pages(header, records, last=last))
+    return list(pages)
 
 
 def make_header(**kw) -> SessionHeader:
@@ -433,6 +413,37 @@ def test_a_session_is_header_data_and_end_pages_as_the_host_packs_them():
     assert res["session_id"] == 0 and res["bad_blocks"] == 0 and not res["flash_full"]
 
 
+def test_the_flash_is_what_the_host_flash_model_writes():
+    # host.image.FlashImage is the host's model of where the logger puts each page:
+    # erase before a block's first page, a failed page again at the next good block,
+    # bad-block marks, session ids, the append point of a second session after a restart
+    geometry = NandGeometry(pages_per_block=2, blocks=8)
+    model = image.FlashImage(geometry, factory_bad_blocks=[2])
+    flash = FakeFlash(pages_per_block=2, blocks=8, factory_bad={2: 0}, fail_program={2})
+    header_a, header_b = make_header(), make_header(sampling_distance=1234, enable_mask=3)
+    records_a, records_b = make_records(2 * RPP + 3, seed=20), make_records(5, seed=21)
+    core_a = {"samples": 200, "records_written": len(records_a), "overflow": 2}
+    core_b = {"samples": 5, "records_written": 5}
+    run(flash, session(header_a, records_a), core=core_a)
+    restarted = FakeFlash(pages_per_block=2, blocks=8)
+    restarted.mem[:] = flash.mem
+    run(restarted, session(header_b, records_b), core=core_b)
+
+    def end(sid, data_pages, core, **kw):
+        return SessionEnd(session_id=sid, n_odometers=N, data_pages=data_pages,
+                          samples=core["samples"], records_written=core["records_written"],
+                          overflow_count=core.get("overflow", 0), bad_blocks=2, **kw)
+
+    a = model.append_session(header_a, records_a, program_failures=[2], failed_page="intact",
+                             end=end(0, 3, core_a, program_failures=1))
+    b = model.append_session(header_b, records_b, end=end(9, 1, core_b))
+    assert (a.header_row, a.data_rows, a.end_row, a.failed_rows) == (0, (1, 6, 7), 8, (2,))
+    assert (b.header_row, b.end_row) == (9, 11)
+    for row in range(geometry.pages):
+        if row // 2 != 2:  # the factory bad block: the model fills it with random bytes
+            assert_page(restarted, row, model.page(row), "flash model")
+
+
 def test_the_crc_and_the_parity_are_those_of_zlib_and_host_bch():
     flash = FakeFlash()
     records = make_records(7, seed=3)
@@ -581,7 +592,7 @@ def test_flash_full_keeps_the_last_page_for_the_end_page_and_counts_the_rest_los
     end = dict(data_pages=2, records_written=len(records), lost_records=RPP + 5,
                end_flags=int(fmt.EndFlag.FLASH_FULL))
     h = dataclasses.replace(header, session_id=0)
-    pages = [with_ecc(p) for p in golden.pages(h, records[: 2 * RPP], last=False)]
+    pages = data_pages(h, records[: 2 * RPP], last=False)
     expected = [header_page(h), *pages, end_page(0, **end)]
     for row, page in enumerate(expected):
         assert_page(flash, row, page, f"row {row}")
