@@ -18,6 +18,8 @@ from amaranth.lib import wiring
 from amaranth.lib.memory import Memory
 from amaranth.lib.wiring import In, Out
 
+from .core_interface import check_int
+
 __all__ = ["BadBlockTable"]
 
 
@@ -25,9 +27,7 @@ class BadBlockTable(wiring.Component):
     """``max_blocks`` entries (1 .. 2**20), one bit each: 1 = bad."""
 
     def __init__(self, max_blocks: int = 4096) -> None:
-        if not isinstance(max_blocks, int) or not 1 <= max_blocks <= 1 << 20:
-            raise ValueError(f"max_blocks must be an integer in 1..{1 << 20}, not {max_blocks!r}")
-        self.max_blocks = max_blocks
+        self.max_blocks = check_int("max_blocks", max_blocks, 1, 1 << 20)
         super().__init__({
             "r_addr": In(range(max_blocks)),
             "bad": Out(1),

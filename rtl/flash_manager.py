@@ -51,6 +51,7 @@ from amaranth.lib.wiring import In, Out
 from odoscope.host.format import ERASED, PAGE_DATA_SIZE, PAGE_SIZE, PAGE_SPARE_SIZE
 
 from .bad_block_table import BadBlockTable
+from .core_interface import check_int
 from .nand_interface import ROW_WIDTH, NandCommandSignature, NandInfoSignature, NandOp
 
 __all__ = ["FlashManager"]
@@ -99,17 +100,12 @@ class FlashManager(wiring.Component):
 
     def __init__(self, *, max_blocks: int = 4096, max_pages_per_block: int = 256,
                  scan_bytes: int = 4) -> None:
-        if not isinstance(max_blocks, int) or not 1 <= max_blocks <= 1 << 20:
-            raise ValueError(f"max_blocks must be an integer in 1..{1 << 20}, not {max_blocks!r}")
-        if not isinstance(max_pages_per_block, int) or not 2 <= max_pages_per_block <= 1 << 16:
-            raise ValueError(f"max_pages_per_block must be an integer in 2..{1 << 16}, not "
-                             f"{max_pages_per_block!r}")
+        check_int("max_blocks", max_blocks, 1, 1 << 20)
+        check_int("max_pages_per_block", max_pages_per_block, 2, 1 << 16)
         if max_blocks * max_pages_per_block > 1 << ROW_WIDTH:
             raise ValueError(f"max_blocks * max_pages_per_block must fit the {ROW_WIDTH}-bit "
                              f"row address, not {max_blocks * max_pages_per_block}")
-        if not isinstance(scan_bytes, int) or not 1 <= scan_bytes <= PAGE_DATA_SIZE:
-            raise ValueError(f"scan_bytes must be an integer in 1..{PAGE_DATA_SIZE}, not "
-                             f"{scan_bytes!r}")
+        check_int("scan_bytes", scan_bytes, 1, PAGE_DATA_SIZE)
         self.max_blocks = max_blocks
         self.max_pages_per_block = max_pages_per_block
         self.scan_bytes = scan_bytes

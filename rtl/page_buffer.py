@@ -117,7 +117,7 @@ class PageBuffer(wiring.Component):
         fire = Signal()
         advance = Signal()
         m.d.comb += [
-            self.page.valid.eq(s1_valid & ~copying),
+            self.page.valid.eq(s1_valid & ~copying & ~self.start),
             fire.eq(self.page.valid & self.page.ready),
             advance.eq(active & (~s1_valid | fire)),
             self.busy.eq(active | s1_valid | copying),

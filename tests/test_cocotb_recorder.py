@@ -7,6 +7,7 @@ with the golden model.
 the long scenario; ``WAVES=1`` writes traces to build/waves/.
 """
 
+import json
 import os
 import sys
 from pathlib import Path
@@ -30,10 +31,6 @@ SCENARIOS = [
 #: scenario, power cuts. ``RECORDS=n`` in the environment overrides both.
 SIZES = {"icarus": {"RECORDS": "600", "CUTS": "2"},
          "verilator": {"RECORDS": "1500", "CUTS": "3"}}
-#: rtl/verilator_waivers.vlt scopes its waivers of Yosys' write_verilog patterns to the
-#: core's file names; the same rules, as metacomments at the top of this design.
-LINT_WAIVERS = "".join(f"/* verilator lint_off {rule} */\n" for rule in (
-    "DECLFILENAME", "UNUSED", "PROCASSINIT", "WIDTH", "CASEINCOMPLETE"))
 
 
 def require(sim: str) -> None:
@@ -51,7 +48,7 @@ def recorder_text() -> str:
 
     from odoscope.rtl.recorder import recorder_verilog
 
-    return LINT_WAIVERS + recorder_verilog(**RECORDER)[0]
+    return recorder_verilog(**RECORDER)[0]
 
 
 @pytest.mark.parametrize("scenario", SCENARIOS)
@@ -65,3 +62,31 @@ def test_recorder_on_the_nand_model(sim, scenario):
     if "RECORDS" in os.environ:
         env["RECORDS"] = os.environ["RECORDS"]
     hdl.run(runner, build_dir, TOP, "cocotb_recorder", HERE, env, testcase=scenario)
+
+
+def test_odoscope_analyze_reads_the_rtl_dump_as_the_golden_image(tmp_path):
+    """The full storage path: a simulated run through an elbow written by the recorder's
+    Verilog (Verilator) into the NAND model; ``odoscope analyze`` of the chip's raw dump
+    gives the same report, samples (distances, curvature) and bends as of the golden
+    model's image of the same run."""
+    require("verilator")
+    from odoscope.host.cli import main
+
+    runner, build_dir = hdl.build("verilator", recorder_text(), TOP, "recorder")
+    hdl.run(runner, build_dir, TOP, "cocotb_recorder", HERE,
+            {"SEED": os.environ.get("SEED", "1"), "ANALYSIS_OUT": str(tmp_path)},
+            testcase="test_a_simulated_run_written_by_the_rtl")
+    outputs = {}
+    for name in ("rtl", "golden"):
+        out = tmp_path / f"{name}-out"
+        assert main(["analyze", str(tmp_path / f"{name}.img"), "-o", str(out),
+                     "--no-truth"]) == 0
+        report = json.loads((out / "report.json").read_text())
+        outputs[name] = (report, (out / "samples.csv").read_text(),
+                         (out / "bends.csv").read_text())
+    (rep_rtl, samples_rtl, bends_rtl), (rep_gold, samples_gold, bends_gold) = (
+        outputs["rtl"], outputs["golden"])
+    assert samples_rtl == samples_gold
+    assert bends_rtl == bends_gold and bends_rtl.count("\n") >= 2  # the elbow is found
+    for key in ("header", "distance", "curvature", "laps", "flags", "bends"):
+        assert rep_rtl[key] == rep_gold[key], key
