@@ -370,6 +370,12 @@ async def test_a_corrupt_first_parameter_page_copy_is_survived(dut):
     nand = chip(corrupt_first_param_copy=True)
     tb = TB(dut, nand, "parameter copy")
     await tb.reset()
+    await tb.wait_for("can_arm")
+    # an Sd beyond the core's short counters (19 bits) is refused: no arm
+    dut.control__header.value = header_value(header(sd=1 << 19))
+    await ClockCycles(dut.clk, 2)
+    if tb.status("can_arm"):
+        raise tb.fail("can_arm with an Sd the core cannot count to")
     h = header()
     want = await tb.session(h, motion(120, 40))
     scan = tb.scan()
@@ -399,3 +405,37 @@ async def test_two_sessions_append_in_one_flash(dut):
     check_header(s2, h2, tb.what)
     compare(records_of(scan, s1), want1, f"{tb.what}: first")
     compare(records_of(scan, s2), want2, f"{tb.what}: second")
+
+
+@cocotb.test(skip="ANALYSIS_OUT" not in os.environ)
+async def test_a_simulated_run_written_by_the_rtl(dut):
+    # A PIG run through a 45-degree elbow (sim.pig, no slip), time-compressed: the run is
+    # simulated at a 250 kHz clock, so its count stream has one count per ~6 clocks, and
+    # played at the recorder's 50 MHz. The page writer writes its own clock into the
+    # session header, so both images say 50 MHz (times 200x compressed). The RTL's dump and the golden model's image of the same
+    # stream go to ANALYSIS_OUT, where tests/test_cocotb_recorder.py analyses both.
+    from odoscope.host.image import write_image
+    from odoscope.sim.pig import simulate_run
+    from odoscope.sim.pipeline import Pipeline
+
+    pipe = Pipeline.from_dict({
+        "schema": "odoscope-pipeline", "version": 1, "name": "one elbow", "closed": False,
+        "pipe": {"outer_diameter_m": 0.27305, "wall_thickness_m": 0.00927},
+        "sections": [{"type": "straight", "length_m": 0.7},
+                     {"type": "elbow", "angle_deg": 45.0, "radius_m": 0.381,
+                      "direction_deg": 30.0},
+                     {"type": "straight", "length_m": 0.7}]})
+    run = simulate_run(pipe, laps=1, n_odometers=N, slip="none", seed=SEED, clock_hz=250_000)
+    nand = chip(bad_blocks={1: 0})
+    tb = TB(dut, nand, "simulated run")
+    await tb.reset()
+    want = await tb.session(run.header, run.counts, run.imu)
+    assert len(want) > 150, f"{tb.what}: only {len(want)} records"
+    out = Path(os.environ["ANALYSIS_OUT"])
+    nand.dump(out / "rtl.img")
+    scan = reader.scan_image(out / "rtl.img")
+    info = session_by_header(scan, 0)
+    compare(records_of(scan, info), want, tb.what)
+    golden_header = dataclasses.replace(run.header, session_id=0, clock_hz=CLOCK_HZ)
+    check_header(info, golden_header, tb.what)
+    write_image(out / "golden.img", golden_header, want)
