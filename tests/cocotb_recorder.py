@@ -150,13 +150,17 @@ class TB:
             if self.status(name) == value:
                 return
             await ClockCycles(self.dut.clk, 64)
-        raise self.fail(f"status {name} not {value} after {limit} clocks")
+        state = ", ".join(f"{n} {self.status(n)}" for n in (
+            "nand_ready", "nand_failed", "storage__scanning", "storage__ready",
+            "storage__failed", "storage__session", "storage__erasing", "core__armed",
+            "core__busy"))
+        raise self.fail(f"status {name} not {value} after {limit} clocks ({state})")
 
     async def start(self, h: SessionHeader, waves, imu: ImuStream | None = None) -> None:
         """Write the header, arm (cycle 0) and play ``waves`` (and ``imu``)."""
+        self.dut.control__header.value = header_value(h)
         await self.wait_for("can_arm")
         self.encoders.load(waves)
-        self.dut.control__header.value = header_value(h)
         await ClockCycles(self.dut.clk, 8)  # the idle levels pass the synchronisers
         await RisingEdge(self.dut.clk)
         if not self.status("can_arm"):
@@ -412,8 +416,9 @@ async def test_a_simulated_run_written_by_the_rtl(dut):
     # A PIG run through a 45-degree elbow (sim.pig, no slip), time-compressed: the run is
     # simulated at a 250 kHz clock, so its count stream has one count per ~6 clocks, and
     # played at the recorder's 50 MHz. The page writer writes its own clock into the
-    # session header, so both images say 50 MHz (times 200x compressed). The RTL's dump and the golden model's image of the same
-    # stream go to ANALYSIS_OUT, where tests/test_cocotb_recorder.py analyses both.
+    # session header, so both images say 50 MHz (times 200x compressed). The RTL's dump
+    # and the golden model's image of the same stream go to ANALYSIS_OUT, where
+    # tests/test_cocotb_recorder.py analyses both.
     from odoscope.host.image import write_image
     from odoscope.sim.pig import simulate_run
     from odoscope.sim.pipeline import Pipeline

@@ -124,6 +124,7 @@ class FakeFlash:
     factory_bad: dict = dataclasses.field(default_factory=dict)  # block -> page 0 or 1
     wdata_ready: object = None  # callable(t) -> bool, default always ready
     info_delay: int = 5
+    read_fail: set = dataclasses.field(default_factory=set)  # (row, column): READ times out
 
     def __post_init__(self):
         self.mem = np.full((self.pages_per_block * self.blocks, PAGE), 0xFF, np.uint8)
@@ -215,7 +216,10 @@ class FakeFlash:
     def finish(self):
         op = self.op
         if op == NandOp.READ:
-            self.state = "rdata"
+            if (self.row, self.column) in self.read_fail:  # a timeout: no byte, ok = 0
+                self.state, self.ok = "result", 0
+            else:
+                self.state = "rdata"
             return
         if op == NandOp.ERASE:
             block = self.row // self.pages_per_block
@@ -662,6 +666,31 @@ def test_the_scan_reads_the_marks_of_pages_0_and_1_and_page_0_of_good_blocks():
     assert res["bad_blocks"] == 2 and res["append_row"] == 0 and res["ready"]
 
 
+def test_a_read_that_fails_in_the_scan_means_bad_or_used():
+    # block 1: its mark cannot be read (bad); block 3: its page 0 cannot be read (used,
+    # so the session goes after it); row 13's first bytes cannot be read (not erased)
+    flash = FakeFlash(read_fail={(4, 2048), (12, 0), (13, 0)})
+    header = make_header()
+    records = make_records(3, seed=14)
+    res, _ = run(flash, session(header, records))
+    assert res["bad_blocks"] == 1
+    assert_session(flash, [14, 15, 16], header, records, dict(data_pages=1, bad_blocks=1))
+    assert not any(e[1] < 14 for e in flash.ops(NandOp.ERASE, NandOp.PROGRAM))
+
+
+def test_a_page_is_read_out_during_a_session():
+    rng = np.random.default_rng(15)
+    page = rng.integers(0, 256, PAGE, dtype=np.uint8)
+    flash = written_flash({22: page})  # page 2 of block 5 (pages 0, 1 hold the marks)
+    header = make_header()
+    records = make_records(RPP + 2, seed=15)
+    script = [("arm", header_port_value(header)), ("records", records[:RPP + 1]),
+              ("read", 22), ("records", records[RPP + 1:]), ("end",)]
+    res, _ = run(flash, script)
+    assert res["read"] == page.tolist()
+    assert_session(flash, [0, 1, 2, 3], header, records, dict(data_pages=2))
+
+
 def test_erase_all_erases_every_good_block_and_starts_again_at_row_0():
     header = make_header()
     old = {r: header_page(dataclasses.replace(header, session_id=r)) for r in range(11)}
@@ -693,11 +722,12 @@ def test_erase_all_is_ignored_during_a_session():
 def test_a_page_is_read_out_whole_with_its_spare_area():
     rng = np.random.default_rng(13)
     page = rng.integers(0, 256, PAGE, dtype=np.uint8)
-    flash = written_flash({9: page})
+    flash = written_flash({10: page})  # page 2 of block 2 (pages 0, 1 hold the marks)
     pattern = rng.random(100_000) < 0.6
-    res, _ = run(flash, [("read", 9)], read_ready=lambda t: bool(pattern[t]))
+    res, _ = run(flash, [("read", 10)], read_ready=lambda t: bool(pattern[t]))
     assert res["read"] == page.tolist()
-    assert flash.ops(NandOp.READ)[-1][1:4] == (9, 0, PAGE)
+    assert flash.ops(NandOp.READ)[-1][1:4] == (10, 0, PAGE)
+    assert res["bad_blocks"] == 0
 
 
 @pytest.mark.parametrize("field", ["page_size", "pages_per_block"])
