@@ -19,7 +19,7 @@ import shutil
 import sys
 from pathlib import Path
 
-__all__ = ["SIMULATORS", "available_simulators", "build", "run", "setup_verilator"]
+__all__ = ["SIMULATORS", "available_simulators", "build", "require", "run", "setup_verilator"]
 
 SIMULATORS = ("icarus", "verilator")
 ROOT = Path(__file__).resolve().parents[1]
@@ -64,6 +64,17 @@ def available_simulators() -> list[str]:
     if setup_verilator() is not None:
         found.append("verilator")
     return found
+
+
+def require(sim: str) -> None:
+    """In a pytest test: fail when ``sim`` cannot run here, unless ``make test`` could not
+    install it (no root for apt: it names it in ODOSCOPE_UNINSTALLABLE), then skip."""
+    import pytest
+
+    if sim not in available_simulators():
+        if sim in os.environ.get("ODOSCOPE_UNINSTALLABLE", "").split():
+            pytest.skip(f"{sim} is not installed and make test could not install it (no root)")
+        pytest.fail(f"{sim} is not installed here: make test installs it")
 
 
 def waves_enabled() -> bool:

@@ -13,21 +13,13 @@ import pytest
 from odoscope.sim import hdl
 
 HERE = Path(__file__).resolve().parent
-SIMS = hdl.available_simulators()
 
-
-def require(sim: str) -> None:
-    """Fail when ``sim`` is missing, unless make test could not install it (no root)."""
-    if sim not in SIMS:
-        if sim in os.environ.get("ODOSCOPE_UNINSTALLABLE", "").split():
-            pytest.skip(f"{sim} is not installed and make test could not install it (no root)")
-        pytest.fail(f"{sim} is not installed here: make test installs it")
 
 
 @pytest.mark.parametrize("n_odometers", [3, 4, 8])
 @pytest.mark.parametrize("sim", hdl.SIMULATORS)
 def test_core_against_golden_model(sim, n_odometers):
-    require(sim)
+    hdl.require(sim)
     from odoscope.rtl.export import core_verilog
 
     text, _ = core_verilog(n_odometers)
@@ -40,7 +32,7 @@ def test_core_against_golden_model(sim, n_odometers):
 
 @pytest.mark.parametrize("sim", hdl.SIMULATORS)
 def test_waves_are_written_on_request(sim, monkeypatch):
-    require(sim)
+    hdl.require(sim)
     from odoscope.rtl.export import core_verilog
 
     monkeypatch.setenv("WAVES", "1")

@@ -16,15 +16,7 @@ from odoscope.sim import hdl
 
 HERE = Path(__file__).resolve().parent
 TOP = "odoscope_nand_controller"
-SIMS = hdl.available_simulators()
 
-
-def require(sim: str) -> None:
-    """Fail when ``sim`` is missing, unless make test could not install it (no root)."""
-    if sim not in SIMS:
-        if sim in os.environ.get("ODOSCOPE_UNINSTALLABLE", "").split():
-            pytest.skip(f"{sim} is not installed and make test could not install it (no root)")
-        pytest.fail(f"{sim} is not installed here: make test installs it")
 
 
 def controller_verilog() -> str:
@@ -38,7 +30,7 @@ def controller_verilog() -> str:
 
 @pytest.mark.parametrize("sim", hdl.SIMULATORS)
 def test_nand_controller_against_the_model(sim):
-    require(sim)
+    hdl.require(sim)
     runner, build_dir = hdl.build(sim, controller_verilog(), TOP, "nand")
     seed = os.environ.get("SEED", "1")
     print(f"SEED={seed}")

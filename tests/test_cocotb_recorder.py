@@ -17,7 +17,6 @@ import pytest
 from odoscope.sim import hdl
 
 HERE = Path(__file__).resolve().parent
-SIMS = hdl.available_simulators()
 TOP = "odoscope_recorder"
 SCENARIOS = [
     "test_thousands_of_records_with_bad_blocks_and_failures",
@@ -33,13 +32,6 @@ SIZES = {"icarus": {"RECORDS": "600", "CUTS": "2"},
          "verilator": {"RECORDS": "1500", "CUTS": "3"}}
 
 
-def require(sim: str) -> None:
-    """Fail when ``sim`` is missing, unless make test could not install it (no root)."""
-    if sim not in SIMS:
-        if sim in os.environ.get("ODOSCOPE_UNINSTALLABLE", "").split():
-            pytest.skip(f"{sim} is not installed and make test could not install it (no root)")
-        pytest.fail(f"{sim} is not installed here: make test installs it")
-
 
 def recorder_text() -> str:
     if str(HERE) not in sys.path:
@@ -54,7 +46,7 @@ def recorder_text() -> str:
 @pytest.mark.parametrize("scenario", SCENARIOS)
 @pytest.mark.parametrize("sim", hdl.SIMULATORS)
 def test_recorder_on_the_nand_model(sim, scenario):
-    require(sim)
+    hdl.require(sim)
     runner, build_dir = hdl.build(sim, recorder_text(), TOP, "recorder")
     seed = os.environ.get("SEED", "1")
     print(f"SEED={seed}")
@@ -69,7 +61,7 @@ def test_odoscope_analyze_reads_the_rtl_dump_as_the_golden_image(tmp_path):
     Verilog (Verilator) into the NAND model; ``odoscope analyze`` of the chip's raw dump
     gives the same report, samples (distances, curvature) and bends as of the golden
     model's image of the same run."""
-    require("verilator")
+    hdl.require("verilator")
     from odoscope.host.cli import main
 
     runner, build_dir = hdl.build("verilator", recorder_text(), TOP, "recorder")
