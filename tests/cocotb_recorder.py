@@ -232,6 +232,19 @@ def session_by_header(scan: reader.ImageScan, row: int) -> reader.SessionInfo:
     return found[0]
 
 
+def check_intact(info: reader.SessionInfo, what: str, *, stopped: bool = True,
+                 flagged: bool = True, missing: list[tuple[int, int]] | None = None) -> None:
+    """The reader's view of the session: its header, every data page in page_seq order
+    without a gap (but ``missing``) or a conflicting copy, and when ``stopped`` the
+    last-page flag (``flagged``) and the end page, whose page count is the reader's."""
+    assert info.header is not None, f"{what}: no session header ({info.summary()})"
+    assert info.missing_ranges == (missing or []), f"{what}: {info.summary()}"
+    assert info.conflicting_pages == 0, f"{what}: {info.summary()}"
+    if stopped:
+        assert info.end is not None and info.last_flag == flagged, f"{what}: {info.summary()}"
+        assert info.end.data_pages == info.data_pages + info.missing_page_seqs, info.summary()
+
+
 def check_header(info: reader.SessionInfo, h: SessionHeader, what: str) -> None:
     assert info.header is not None, f"{what}: no session header ({info.summary()})"
     raw = dataclasses.replace(h, session_id=info.session_id).pack()
@@ -271,7 +284,7 @@ async def test_thousands_of_records_with_bad_blocks_and_failures(dut):
         pages, len(want), len(want), 0), f"{tb.what}: {end}"
     assert (end.program_failures, end.erase_failures, end.bad_blocks) == (1, 1, 4), end
     assert end.flags == EndFlag.IMU_SEEN, end
-    assert info.complete, info.summary()
+    check_intact(info, tb.what)
     # nothing was erased or programmed in the factory bad blocks (the model raises)
     # and the grown bad blocks carry the mark
     raw = np.frombuffer(nand.raw(), np.uint8).reshape(-1, PAGE_SIZE)
@@ -297,6 +310,7 @@ async def test_bit_flips_are_corrected_up_to_the_limit_and_reported_beyond(dut):
     got = records_of(scan, info)
     lost = set(range(4 * RPP, 5 * RPP))
     compare(got, want[[k for k in range(len(want)) if k not in lost]], tb.what)
+    check_intact(info, tb.what, missing=[(4, 4)])
     rep = scan.report
     assert rep.corrected_bits == 40 and rep.uncorrectable_sectors >= 1, rep.ecc_summary()
     # the same page through the recorder's read-out port: the raw bytes as stored
@@ -340,12 +354,14 @@ async def test_power_cuts_lose_only_what_was_not_programmed(dut):
             continue
         info = session_by_header(scan, sid)
         check_header(info, h, what)
+        check_intact(info, what, stopped=False)
         got = records_of(scan, info)
         assert len(got) >= programmed * RPP, (
             f"{what}: {len(got)} records, {programmed} data pages were programmed")
         compare(got, want[: len(got)], what)
     info = session_by_header(scan, last_sid)
     compare(records_of(scan, info), want_last, f"{tb.what}: the session after the cuts")
+    check_intact(info, f"{tb.what}: the session after the cuts")
 
 
 @cocotb.test()
@@ -363,6 +379,7 @@ async def test_flash_full_stops_cleanly_and_counts_the_lost_records(dut):
     end = info.end
     assert end is not None and end.flags & EndFlag.FLASH_FULL, info.summary()
     assert end.lost_records == len(want) - 6 * RPP and end.data_pages == 6, end
+    check_intact(info, tb.what, flagged=False)
     # a session on the full flash writes nothing
     before = nand.raw()
     await tb.session(h, motion(50, 31))
@@ -386,6 +403,8 @@ async def test_a_corrupt_first_parameter_page_copy_is_survived(dut):
     info = session_by_header(scan, 0)
     check_header(info, h, tb.what)
     compare(records_of(scan, info), want, tb.what)
+    check_intact(info, tb.what)
+    assert scan.report.n_bad_pages == 0, scan.report.summary()
 
 
 @cocotb.test()
@@ -409,6 +428,8 @@ async def test_two_sessions_append_in_one_flash(dut):
     check_header(s2, h2, tb.what)
     compare(records_of(scan, s1), want1, f"{tb.what}: first")
     compare(records_of(scan, s2), want2, f"{tb.what}: second")
+    check_intact(s1, f"{tb.what}: first")
+    check_intact(s2, f"{tb.what}: second")
 
 
 @cocotb.test(skip="ANALYSIS_OUT" not in os.environ)
