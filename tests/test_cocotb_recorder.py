@@ -43,8 +43,15 @@ def recorder_text() -> str:
     return recorder_verilog(**RECORDER)[0]
 
 
-@pytest.mark.parametrize("scenario", SCENARIOS)
-@pytest.mark.parametrize("sim", hdl.SIMULATORS)
+#: The longest runs (about a minute each on an idle machine): marked slow.
+SLOW = {("icarus", "test_thousands_of_records_with_bad_blocks_and_failures"),
+        ("icarus", "test_power_cuts_lose_only_what_was_not_programmed")}
+
+
+@pytest.mark.parametrize(("sim", "scenario"), [
+    pytest.param(sim, scenario, marks=[pytest.mark.slow] if (sim, scenario) in SLOW else [],
+                 id=f"{sim}-{scenario}")
+    for sim in hdl.SIMULATORS for scenario in SCENARIOS])
 def test_recorder_on_the_nand_model(sim, scenario):
     hdl.require(sim)
     runner, build_dir = hdl.build(sim, recorder_text(), TOP, "recorder")
