@@ -46,9 +46,9 @@ __all__ = ["Recorder", "RecorderControlSignature", "RecorderStatusSignature",
 class RecorderControlSignature(wiring.Signature):
     """The recorder's control port, from the controller's side (``Out`` is what it
     drives): ``arm``, ``stop`` (strobes), ``header`` (session header fields; must hold
-    still from arm until ``status.storage.header_written``, and its
-    ``sampling_distance`` and ``enable_mask`` for the whole session), ``filter_cycles``,
-    ``imu_timeout`` (used as they are in every clock)."""
+    still from arm until ``status.storage.header_written``; the core latches its
+    ``sampling_distance`` and ``enable_mask`` at arm), ``filter_cycles``, ``imu_timeout``
+    (used as they are in every clock)."""
 
     def __init__(self, *, filter_width: int = 8, timeout_width: int = 24) -> None:
         self.filter_width = check_int("filter_width", filter_width, 1, 16)
