@@ -2,11 +2,11 @@
 # Ref:   eq. (14) K from four odometers, eq. (15) tan(phi) from four odometers,
 # Ref:   eq. (16) K from three odometers, eq. (17) tan(phi) from three odometers;
 # Ref:   Figs. 8-12 (simulated elbows), sec. 3 "worst-case scenario" (A = Sd, B = C = 0).
-# Ref: DESIGN.md "Curvature": d_i = s0 (1 - K r cos(theta_i - phi)).
+# Ref: docs/paper-models.md (curvature model): d_i = s0 (1 - K r cos(theta_i - phi)).
 # Ref: docs/paper-models.md (conventions, lettering of eq. 14, the radius r).
 """Curvature and its direction from one row of odometer displacements per sample.
 
-Model (DESIGN.md): odometer ``i`` at angle ``theta_i`` on radius ``r`` travels
+Model (docs/paper-models.md): odometer ``i`` at angle ``theta_i`` on radius ``r`` travels
 ``d_i = s0 (1 - K r cos(theta_i - phi))`` while the centreline advances ``s0`` along an arc
 of curvature ``K``; ``phi`` is the direction of the centre of curvature in the tool frame.
 With three unknowns per sample, ``s0``, ``u = s0 K r cos(phi)``, ``v = s0 K r sin(phi)``,

@@ -3,12 +3,12 @@
 # Ref:   Communication Protocol: MTData2 (MID 0x36) with PacketCounter (0x1020, u16,
 # Ref:   wraps), SampleTimeFine (0x1060) and EulerAngles (0x2030, 3 x float32); ENU frame,
 # Ref:   sensor x forward, y left, z up; Euler angles ZYX (yaw, pitch, roll).
-# Ref: DESIGN.md "Defaults" (400 Hz of Euler + counter + time needs > 115200 baud).
+# Ref: docs/simulator.md (defaults) (400 Hz of Euler + counter + time needs > 115200 baud).
 """The IMU as the gateware sees it: MTi-30 packets arriving over the serial line.
 
 :func:`simulate_imu` samples the true attitude of a run at 400 Hz, adds the MTi-30
 errors as independent Gaussian noise (standard deviations 0.2 / 0.5 / 1.0 deg on
-roll / pitch / yaw, the paper's and DESIGN.md's figures), wraps the angles to
+roll / pitch / yaw, the paper's figures, docs/simulator.md), wraps the angles to
 [-180, 180) as the MTi outputs them, and returns an :class:`~odoscope.sim.streams.ImuStream`
 whose ``cycle`` is the clock cycle (from arm) in which each packet's last byte arrived:
 sample instant plus the time to send the packet at ``baud``. The PacketCounter starts at

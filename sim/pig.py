@@ -1,4 +1,4 @@
-# Ref: paper sec. 2.1 and DESIGN.md "Curvature" (odometer i at angle theta_i on radius r
+# Ref: paper sec. 2.1 and docs/paper-models.md (odometer i at angle theta_i on radius r
 # Ref:   travels d_i = ds (1 - K r cos(theta_i + roll - phi_bend)) along an arc of
 # Ref:   curvature K; exact for a wheel aligned with the axis, which rolls only the axial
 # Ref:   component of its contact point's motion, sec. 3).
@@ -6,7 +6,7 @@
 # Ref:   short counters; equal-distance sampling, Fig. 14), sec. 2.3.3 (PIG speed 0.5 m/s),
 # Ref:   sec. 3 (10 laps, ~6.5 roll turns; 189.4 m / 221.5 m / 224.6 m; eq. 16 worst case
 # Ref:   14.65 1/m, so r = 0.1365 m).
-# Ref: DESIGN.md "Defaults" (4096 counts/rev at 4x = 80000 counts/m, Sd 10 mm, 50 MHz).
+# Ref: docs/simulator.md (defaults) (4096 counts/rev at 4x = 80000 counts/m, Sd 10 mm, 50 MHz).
 """Simulated PIG runs: odometer count streams, IMU packets and the exact truth.
 
 :func:`simulate_run` drives a tool with N odometers through a :class:`Pipeline` for a

@@ -1,7 +1,7 @@
 # Ref: paper sec. 2.2, eqs. (14)-(15) (four odometers) and (16)-(17) (three odometers);
 # Ref:   Figs. 8-11 (K = 2.6246 1/m at initial rotations 0, 90, 180, 270 deg), Fig. 12
 # Ref:   (Re = 0.762 m, K = 1.3123 1/m), sec. 3 worst case (A = Sd, B = C = 0: 14.65 1/m).
-# Ref: DESIGN.md "Curvature": d_i = s0 (1 - K r cos(theta_i - phi)).
+# Ref: docs/paper-models.md (curvature model): d_i = s0 (1 - K r cos(theta_i - phi)).
 """Tests of odoscope.host.curvature: the paper's figures, closed forms vs. least squares."""
 
 from __future__ import annotations

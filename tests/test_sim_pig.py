@@ -2,7 +2,7 @@
 
 # Ref: paper Tables 2-3 (odometer distances through a 90 deg elbow, R 0.381 m, r 0.1365 m).
 # Ref: paper sec. 3 (10 laps: best CntL 189.4 m, CntS 221.5 m, expected 224.6 m).
-# Ref: MTi-30 errors 0.2 / 0.5 / 1.0 deg (paper sec. 2.3.1, DESIGN.md).
+# Ref: MTi-30 errors 0.2 / 0.5 / 1.0 deg (paper sec. 2.3.1, docs/simulator.md).
 
 import math
 import time
