@@ -861,9 +861,11 @@ class Register:
 
 
 def register_map(n_odometers: int, *, short_width: int = 20, filter_width: int = 8,
-                 timeout_width: int = 24) -> tuple[Register, ...]:
+                 timeout_width: int = 24, imu_baud: int = 460800) -> tuple[Register, ...]:
     """The configuration registers of a core with these parameters (those of
-    ``rtl.core_interface.CoreControlSignature``), addresses dense from 0.
+    ``rtl.core_interface.CoreControlSignature``), addresses dense from 0; ``imu_baud``
+    (one of :data:`IMU_BAUDS`) is the IMU_BAUD register's reset, the IMU's target baud
+    from power-up.
 
     Resets that do not fit a narrow core are clipped to its maximum (SAMPLING_DISTANCE
     800, FILTER_CYCLES 3, IMU_TIMEOUT 50 ms at 50 MHz). ValueError
@@ -873,6 +875,9 @@ def register_map(n_odometers: int, *, short_width: int = 20, filter_width: int =
     sw = _param("short_width", short_width, 2, 32)
     fw = _param("filter_width", filter_width, 1, 16)
     tw = _param("timeout_width", timeout_width, 1, 32)
+    if isinstance(imu_baud, bool) or imu_baud not in IMU_BAUDS:
+        raise ValueError(f"imu_baud must be one of {', '.join(map(str, IMU_BAUDS))}, "
+                         f"not {imu_baud!r}")
     sd_max = 2 ** (sw - 1) - 1
     f_max = 2**fw - 1
     t_max = 2**tw - 1
@@ -893,8 +898,9 @@ def register_map(n_odometers: int, *, short_width: int = 20, filter_width: int =
     add("IMU_TIMEOUT", "uint", 1, t_max, min(t_max, DEFAULT_CLOCK_HZ // 20),
         "clock cycles without a valid IMU packet before the IMU is stale (reset: 50 ms at "
         "50 MHz, 20 missed 400 Hz packets)")
-    add("IMU_BAUD", "uint", IMU_BAUDS[0], IMU_BAUDS[-1], 460800,
-        "IMU line rate, baud", choices=IMU_BAUDS)
+    add("IMU_BAUD", "uint", IMU_BAUDS[0], IMU_BAUDS[-1], imu_baud,
+        "IMU line rate, baud (reset: the build's `imu_baud`, 460800 unless set)",
+        choices=IMU_BAUDS)
     add("ODOMETER_RADIUS", "f32", 0, u32, f32_bits(0.1365),
         "radius of the circle of odometer contact points, metres", f32_rule="positive",
         header_field="odometer_radius_m")

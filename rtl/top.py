@@ -18,11 +18,11 @@ and ``status_led`` (high: on). Every input pin is asynchronous; each is synchron
 the block that takes it.
 
 Options (checked here): ``n_odometers``, ``clock_hz``, ``timing_mode`` (the fastest ONFI
-timing mode the build supports), ``link_baud``, ``imu_baud`` (the MTi's target baud, one
-of :data:`odoscope.host.protocol.IMU_BAUDS`), ``firmware_id`` (IDENTITY and every session
-header), ``autostart`` (the logger arms itself once after the flash scan with the
-configuration registers' reset values, no command needed; the command link works as
-usual, STOP ends that session), ``led_slot_cycles`` (clocks per LED pattern slot, default
+timing mode the build supports), ``link_baud``, ``imu_baud`` (the MTi's target baud from
+power-up, one of :data:`odoscope.host.protocol.IMU_BAUDS`: the IMU_BAUD register's reset),
+``firmware_id`` (IDENTITY and every session header), ``autostart`` (the logger arms
+itself once after the flash scan with the configuration registers' reset values, no
+command needed; the command link works as usual, STOP ends that session), ``led_slot_cycles`` (clocks per LED pattern slot, default
 ``clock_hz // 16``), and more options for the parts: ``recorder`` (keyword arguments of
 :class:`~odoscope.rtl.recorder.Recorder`), ``imu`` (of
 :class:`~odoscope.rtl.imu_receiver.ImuReceiver`), ``link`` (of
@@ -51,7 +51,7 @@ from amaranth.hdl import Module, Signal
 from amaranth.lib import wiring
 from amaranth.lib.wiring import In, Out
 
-from odoscope.host.protocol import IMU_BAUDS, register_map
+from odoscope.host.protocol import IMU_BAUDS
 
 from .command_link import CommandLink
 from .core_interface import MAX_ODOMETERS, check_int
@@ -91,10 +91,8 @@ _SHARED = {"short_width": 20, "filter_width": 8, "timeout_width": 24, "error_wid
            "max_blocks": 4096}
 _OWN = {"recorder": ("n_odometers", "clock_hz", "max_timing_mode"),
         "imu": ("clock_hz", "baud"),
-        "link": ("n_odometers", "clock_hz", "firmware_id", "link_baud", *_SHARED)}
-#: The IMU_BAUD register's reset: the baud the command link drives the IMU receiver at
-#: from reset.
-_REGISTER_IMU_BAUD = next(r.reset for r in register_map(1) if r.name == "IMU_BAUD")
+        "link": ("n_odometers", "clock_hz", "firmware_id", "link_baud", "imu_baud",
+                 *_SHARED)}
 
 
 def _options(name: str, options: dict | None) -> dict:
@@ -131,10 +129,6 @@ class Top(wiring.Component):
         if isinstance(imu_baud, bool) or imu_baud not in IMU_BAUDS:
             raise ValueError(f"imu_baud must be one of "
                              f"{', '.join(str(b) for b in IMU_BAUDS)}, not {imu_baud!r}")
-        if imu_baud != _REGISTER_IMU_BAUD:
-            raise ValueError(f"imu_baud must be {_REGISTER_IMU_BAUD} (the IMU_BAUD "
-                             f"register's reset value, which the command link drives the "
-                             f"IMU receiver with), not {imu_baud}")
         self.imu_baud = imu_baud
         self.firmware_id = check_int("firmware_id", firmware_id, 0, 2**32 - 1)
         if not isinstance(autostart, bool):
@@ -151,7 +145,8 @@ class Top(wiring.Component):
         self.imu = ImuReceiver(clock_hz, baud=imu_baud, **imu_options)
         shared = {k: recorder_options.get(k, v) for k, v in _SHARED.items()}
         self.link = CommandLink(n_odometers, clock_hz=clock_hz, firmware_id=firmware_id,
-                                link_baud=link_baud, **shared, **_options("link", link))
+                                link_baud=link_baud, imu_baud=imu_baud, **shared,
+                                **_options("link", link))
         self.divisor_width = max(self.link_divisor.bit_length(), 3)
         n = n_odometers
         members = {}

@@ -106,7 +106,8 @@ class DeviceModel:
     """The logger as the serial link sees it (see the module docstring).
 
     ``n_odometers``, ``short_width``, ``filter_width``, ``timeout_width``: the core's
-    parameters (they give the register map). ``flash``: the chip (default: an erased
+    parameters (they give the register map; ``imu_baud`` is the IMU_BAUD register's
+    reset). ``flash``: the chip (default: an erased
     ``geometry`` chip with ``factory_bad_blocks``); a chip that already holds sessions is
     scanned as the gateware does, and the next session goes after its last written page.
     ``state``: STARTING gives a logger whose scan runs until :meth:`complete`, FAILED one
@@ -118,13 +119,13 @@ class DeviceModel:
                  geometry: NandGeometry = MT29F4G08ABADA,
                  factory_bad_blocks: Collection[int] = (), clock_hz: int = 50_000_000,
                  firmware_id: int = 0x0D05C0DE, link_baud: int = 921600,
-                 short_width: int = 20, filter_width: int = 8, timeout_width: int = 24,
+                 imu_baud: int = 460800, short_width: int = 20, filter_width: int = 8, timeout_width: int = 24,
                  instant: bool = True, state: p.State = p.State.IDLE,
                  timing_mode: int = 0, manufacturer_id: int = 0x2C, device_id: int = 0xDC,
                  read_errors: Collection[int] = ()) -> None:
         self.registers = p.register_map(n_odometers, short_width=short_width,
                                         filter_width=filter_width,
-                                        timeout_width=timeout_width)
+                                        timeout_width=timeout_width, imu_baud=imu_baud)
         self.values: dict[str, int] = p.config_defaults(self.registers)
         self.n_odometers = n_odometers
         self.flash = flash if flash is not None else FlashImage(geometry, factory_bad_blocks)

@@ -646,6 +646,11 @@ def test_register_map_parameters_are_checked():
         P.register_map(0)
     with pytest.raises(ValueError, match=r"^short_width must be an integer in 2\.\.32, not 1$"):
         P.register_map(3, short_width=1)
+    with pytest.raises(ValueError, match=r"^imu_baud must be one of 115200, 230400, 460800, "
+                       r"921600, not 9600$"):
+        P.register_map(3, imu_baud=9600)
+    for baud in P.IMU_BAUDS:
+        assert {r.name: r for r in P.register_map(3, imu_baud=baud)}["IMU_BAUD"].reset == baud
     with pytest.raises(ValueError, match=r"^register X: reset 0x0 fails its check$"):
         P.Register("X", 0, "uint", 1, 5, 0)
     with pytest.raises(ValueError, match=r"^register X: f32_rule None does not fit kind f32$"):

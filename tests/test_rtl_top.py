@@ -42,9 +42,6 @@ def test_parameters_are_checked(refused):
             "1500000 baud at 10000000 Hz: divisor 7 is 4.76 % off (more than 2 %)")
     refused(lambda: Top(3, imu_baud=9600),
             "imu_baud must be one of 115200, 230400, 460800, 921600, not 9600")
-    refused(lambda: Top(3, imu_baud=921600),
-            "imu_baud must be 460800 (the IMU_BAUD register's reset value, which the "
-            "command link drives the IMU receiver with), not 921600")
     refused(lambda: Top(3, firmware_id=2**32),
             "firmware_id must be an integer in 0..4294967295, not 4294967296")
     refused(lambda: Top(3, autostart=1), "autostart must be True or False, not 1")
@@ -94,6 +91,13 @@ def test_the_pins_have_their_board_names(n, unused):
         w = n if width is None else width
         decl = f"{direction} [{w - 1}:0] {name};" if w > 1 else f"{direction} {name};"
         assert re.search(rf"^\s*{re.escape(decl)}", text, re.M), decl
+
+
+def test_imu_baud_is_the_imu_baud_registers_reset(unused):
+    for baud in p.IMU_BAUDS:
+        top = Top(3, imu_baud=baud)
+        assert top.link.by_name["IMU_BAUD"].reset == baud
+        assert top.imu.baud == baud
 
 
 # --------------------------------------------------------------------------- simulation
@@ -211,3 +215,36 @@ def test_autostart_arms_after_the_scan_with_the_reset_configuration(autostart):
     page = np.frombuffer(chip.read_page(0), np.uint8)
     assert len(page) == PAGE_SIZE
     assert np.array_equal(page, build_header_page(header)), "session header page"
+
+
+@pytest.mark.parametrize("baud", p.IMU_BAUDS)
+def test_the_imu_is_first_addressed_at_the_imu_baud_option(baud):
+    """From power-up the configurator's first message (GoToConfig, FA FF 30 00 D1) goes
+    out at the build's ``imu_baud``: FA's start bit and bit 0 make a low pulse of two
+    bit times on ``imu_tx``."""
+    top = Top(3, clock_hz=CLOCK_HZ, imu_baud=baud, link_baud=115200)
+    divisor = round(CLOCK_HZ / baud)
+    sim = Simulator(top)
+    sim.add_clock(PERIOD_NS * 1e-9)
+    seen: dict[str, int] = {}
+
+    async def bench(ctx):
+        ctx.set(top.uart_rx, 1)
+        ctx.set(top.imu_rx, 1)
+        ctx.set(top.nand_rb_n, 1)
+        low = None
+        for cycle in range(400_000):
+            await ctx.tick()
+            level = ctx.get(top.imu_tx)
+            if low is None and not level:
+                low = cycle
+            elif low is not None and level:
+                seen["low"] = cycle - low
+                seen["baud_register"] = ctx.get(top.link.imu_control.baud)
+                return
+        raise AssertionError("nothing sent to the IMU")
+
+    sim.add_testbench(bench)
+    sim.run()
+    assert seen["baud_register"] == baud
+    assert seen["low"] == 2 * divisor, (seen, divisor)
