@@ -22,8 +22,9 @@ timing mode the build supports), ``link_baud``, ``imu_baud`` (the MTi's target b
 power-up, one of :data:`odoscope.host.protocol.IMU_BAUDS`: the IMU_BAUD register's reset),
 ``firmware_id`` (IDENTITY and every session header), ``autostart`` (the logger arms
 itself once after the flash scan with the configuration registers' reset values, no
-command needed; the command link works as usual, STOP ends that session), ``led_slot_cycles`` (clocks per LED pattern slot, default
-``clock_hz // 16``), and more options for the parts: ``recorder`` (keyword arguments of
+command needed; the command link works as usual, STOP ends that session),
+``led_slot_cycles`` (clocks per LED pattern slot, default ``clock_hz // 16``), and more
+options for the parts: ``recorder`` (keyword arguments of
 :class:`~odoscope.rtl.recorder.Recorder`), ``imu`` (of
 :class:`~odoscope.rtl.imu_receiver.ImuReceiver`), ``link`` (of
 :class:`~odoscope.rtl.command_link.CommandLink`).

@@ -119,7 +119,8 @@ class DeviceModel:
                  geometry: NandGeometry = MT29F4G08ABADA,
                  factory_bad_blocks: Collection[int] = (), clock_hz: int = 50_000_000,
                  firmware_id: int = 0x0D05C0DE, link_baud: int = 921600,
-                 imu_baud: int = 460800, short_width: int = 20, filter_width: int = 8, timeout_width: int = 24,
+                 imu_baud: int = 460800, short_width: int = 20, filter_width: int = 8,
+                 timeout_width: int = 24,
                  instant: bool = True, state: p.State = p.State.IDLE,
                  timing_mode: int = 0, manufacturer_id: int = 0x2C, device_id: int = 0xDC,
                  read_errors: Collection[int] = ()) -> None:
