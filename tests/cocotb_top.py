@@ -852,8 +852,8 @@ def check_erased(tb: TB, before: bytes, out: str, st: dict) -> None:
 
 @cocotb.test(skip=os.environ.get("CLI_CYCLE") != "1")
 async def test_the_real_cli_configures_arms_stops_and_downloads_through_a_pty(dut):
-    """``odoscope device`` info, config --set, arm, (the encoders move), stop, status and
-    download as subprocesses on a pty bridged to the top's command line, a factory-fresh
+    """``odoscope device`` info, status (until the IMU is configured), config --set, arm,
+    (the encoders move), stop, status and download as subprocesses on a pty bridged to the top's command line, a factory-fresh
     MTi-30 on the IMU pins: the image is the chip's and holds the golden model's records.
     Then ``erase --yes`` and ``status --json``: every good block erased, the logger IDLE
     at the first good block's first row (:func:`check_erased`). The image and the golden
@@ -869,10 +869,19 @@ async def test_the_real_cli_configures_arms_stops_and_downloads_through_a_pty(du
         info = await run_cli(tb, bridge, "info")
         if f"{FIRMWARE_ID:08X}".lower() not in info.lower():
             raise tb.fail(f"device info:\n{info}")
+        for _ in range(20):  # as a user would: the IMU is configured before arming
+            flags = json.loads(await run_cli(tb, bridge, "status", "--json"))["flags"]
+            if "IMU_CONFIGURED" in flags:
+                break
+            await Timer(5, unit="ms")
+        else:
+            raise tb.fail(f"the IMU is not configured after 20 status polls: {flags}")
         sd = 12
         await run_cli(tb, bridge, "config", "--set", f"sd={sd}", "--set",
                       "counts_per_m_1=80010.5", "--set", "enable_mask=7")
-        waves = waves_from(motion(220, 20, sd, 60_000))
+        # FULL=0 (Icarus): one data page (42 records of 3 odometers), as a page takes
+        # about 30 s of Icarus time on the line
+        waves = waves_from(motion(220, 20, sd, 60_000) if FULL else motion(30, 20, sd, 12_000))
         tb.encoders.load(waves)
         await ClockCycles(tb.dut.clk, 16)
         out = await run_cli(tb, bridge, "arm")
@@ -905,6 +914,6 @@ async def test_the_real_cli_configures_arms_stops_and_downloads_through_a_pty(du
     want = golden.run(header, expected_counts(waves, n_cycles), tb.imu_stream(),
                       imu_timeout_cycles=values["IMU_TIMEOUT"])
     compare_records(tb, got, want, tb.what)
-    if len(want) < 150 or st["records"] != len(want):
+    if len(want) < (150 if FULL else 20) or st["records"] != len(want):
         raise tb.fail(f"{len(want)} golden records, STATUS says {st['records']}: {stopped}")
     write_image(out_dir / "golden.img", header, want)

@@ -1,8 +1,8 @@
 """cocotb on the generated Verilog of the whole logger (``odoscope_top``), Icarus and
 Verilator: every scenario of tests/cocotb_top.py (the commands against the reference
-logger, the IMU from power-up, a corrupted IMU stream) and, on Verilator, the full cycle
-with the real ``odoscope device`` commands on a pty, whose download ``odoscope analyze``
-reads as the golden model's image.
+logger, the IMU from power-up, a corrupted IMU stream) and the full cycle with the real
+``odoscope device`` commands on a pty, whose download ``odoscope analyze`` reads as the
+golden model's image (a shorter session on Icarus).
 
 ``SEED=n`` picks the random choices; ``WAVES=1`` writes traces to build/waves/.
 """
@@ -64,17 +64,19 @@ def test_top_at_its_pins(sim, scenario):
 
 
 @pytest.mark.slow
-def test_the_real_cli_runs_the_logger_through_a_pty(tmp_path):
-    """configure, arm, run, stop, download with ``odoscope device`` (subprocesses) on a
-    pty bridged to the top's command line (Verilator); ``odoscope analyze`` of the
-    download and of the golden model's image of the same run agree."""
-    hdl.require("verilator")
+@pytest.mark.parametrize("sim", hdl.SIMULATORS)
+def test_the_real_cli_runs_the_logger_through_a_pty(sim, tmp_path):
+    """configure, arm, run, stop, download, erase with ``odoscope device``
+    (subprocesses) on a pty bridged to the top's command line; ``odoscope analyze`` of
+    the download and of the golden model's image of the same run agree. Verilator: six
+    data pages (about 220 records); Icarus: one (about 30 records)."""
+    hdl.require(sim)
     from odoscope.host.cli import main
 
-    runner, build_dir = hdl.build("verilator", top_text(), TOP, "top")
+    runner, build_dir = hdl.build(sim, top_text(), TOP, "top")
     exe = Path(sys.executable).with_name("odoscope")
     hdl.run(runner, build_dir, TOP, "cocotb_top", HERE,
-            {**env(), "CLI_CYCLE": "1", "CLI_OUT": str(tmp_path),
+            {**env(sim), "CLI_CYCLE": "1", "CLI_OUT": str(tmp_path),
              **({"ODOSCOPE_EXE": str(exe)} if exe.exists() else {})},
             testcase="test_the_real_cli_configures_arms_stops_and_downloads_through_a_pty")
     reports = {}
@@ -85,6 +87,7 @@ def test_the_real_cli_runs_the_logger_through_a_pty(tmp_path):
         reports[name] = (json.loads((out / "report.json").read_text()),
                          (out / "samples.csv").read_text())
     (rep_run, samples_run), (rep_gold, samples_gold) = reports["run"], reports["golden"]
-    assert samples_run == samples_gold and samples_run.count("\n") > 150
+    assert samples_run == samples_gold
+    assert samples_run.count("\n") > (150 if sim == "verilator" else 20)
     for key in ("header", "distance", "curvature", "flags"):
         assert rep_run[key] == rep_gold[key], key
