@@ -854,10 +854,11 @@ def check_erased(tb: TB, before: bytes, out: str, st: dict) -> None:
 async def test_the_real_cli_configures_arms_stops_and_downloads_through_a_pty(dut):
     """``odoscope device`` info, status (until the IMU is configured), config --set, arm,
     (the encoders move), stop, status and download as subprocesses on a pty bridged to
-    the top's command line, a factory-fresh MTi-30 on the IMU pins: the image is the chip's and holds the golden model's records.
-    Then ``erase --yes`` and ``status --json``: every good block erased, the logger IDLE
-    at the first good block's first row (:func:`check_erased`). The image and the golden
-    model's image go to CLI_OUT for ``odoscope analyze``."""
+    the top's command line, a factory-fresh MTi-30 on the IMU pins: the image is the
+    chip's and holds the golden model's records. Then ``erase --yes`` and ``status
+    --json``: every good block erased, the logger IDLE at the first good block's first
+    row (:func:`check_erased`). The image and the golden model's image go to CLI_OUT for
+    ``odoscope analyze``."""
     from odoscope.sim.pty_bridge import PtyBridge
 
     tb = TB(dut, "cli cycle")
