@@ -17,13 +17,16 @@ Gray sequence, forward (A leads B): (0,0) -> (1,0) -> (1,1) -> (0,1) -> (0,0).
 from __future__ import annotations
 
 import dataclasses
+import itertools
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
 
 from .streams import CountStream
 
-__all__ = ["GRAY", "QuadratureWaveform", "expected_stream", "waves_for"]
+__all__ = ["EMULATOR_PIN_DELAY", "GRAY", "EmulatorRun", "QuadratureWaveform",
+           "emulator_waves", "expected_stream", "waves_for"]
 
 GRAY = ((0, 0), (1, 0), (1, 1), (0, 1))
 
@@ -130,3 +133,86 @@ def expected_stream(waves: list[QuadratureWaveform], n_cycles: int) -> CountStre
         inside = w.count_cycles <= n_cycles
         counts[w.count_cycles[inside] - 1, i] = w.count_steps[inside]
     return CountStream(counts, 1)
+
+
+#: Clocks from a count's DDA cycle (take cycle + its CountStream cycle) to the
+#: :class:`~odoscope.rtl.encoder_emulator.EncoderEmulator`'s a/b showing it.
+EMULATOR_PIN_DELAY = 1
+
+
+@dataclass(frozen=True)
+class EmulatorRun:
+    """Steps the HDL encoder emulator takes back to back: step j of ``steps`` (shape
+    (steps, odometers), signed counts) is taken in cycle ``take_cycle + j * P``, with
+    P = ``period`` (0 acts as 1, as in the gateware). Counts of magnitude above P are
+    clipped to +-P, as the gateware does (:attr:`clipped` steps)."""
+
+    take_cycle: int
+    steps: np.ndarray
+    period: int
+
+    @property
+    def period_cycles(self) -> int:
+        return max(int(self.period), 1)
+
+    @property
+    def end_cycle(self) -> int:
+        """The last cycle of the last step: the next run's earliest take cycle (back to
+        back; any later cycle after an underrun)."""
+        return self.take_cycle + len(self.steps) * self.period_cycles
+
+    @property
+    def stream(self) -> CountStream:
+        """The clipped counts as a CountStream (period P): count cycles relative to
+        ``take_cycle``."""
+        p = self.period_cycles
+        return CountStream(np.clip(np.asarray(self.steps, np.int64), -p, p), p)
+
+    @property
+    def clipped(self) -> int:
+        """Steps with at least one odometer clipped (what the gateware's ``clipped``
+        counts)."""
+        return int(np.any(np.abs(np.asarray(self.steps)) > self.period_cycles, axis=1).sum())
+
+
+def emulator_waves(runs: Sequence[EmulatorRun] | EmulatorRun,
+                   latency: int) -> list[QuadratureWaveform]:
+    """One :class:`QuadratureWaveform` per odometer: exactly the HDL encoder emulator's
+    ``a``/``b`` outputs for these runs (in cycle order; a run starts no earlier than
+    the previous one's :attr:`~EmulatorRun.end_cycle`), from Gray state 0.
+
+    ``levels(n)[t]`` is the output during cycle t (the value a testbench reads before
+    its t-th tick, which a decoder's first flop samples at that tick). A count that the
+    CountStream of a run places in cycle s (``stream.edges``) is decided in cycle
+    ``take_cycle + s``, shown on the pins from ``take_cycle + s + EMULATOR_PIN_DELAY``
+    and delivered by a decoder of ``latency`` clocks in ``count_cycles`` =
+    ``take_cycle + s + EMULATOR_PIN_DELAY + latency``: the CountStream shifted by
+    ``take_cycle + 1 + latency``. Fault strobes map to :meth:`QuadratureWaveform.
+    with_illegal` (the count after the strobe cycle merged with the next one) and
+    :meth:`QuadratureWaveform.with_glitch` (strobe in cycle s: ``with_glitch(s + 1,
+    glitch_cycles, "a")``).
+
+    ValueError if the runs overlap, have different odometer counts or none are given.
+    """
+    if isinstance(runs, EmulatorRun):
+        runs = [runs]
+    if not runs:
+        raise ValueError("emulator_waves needs at least one run")
+    n = {np.asarray(r.steps).reshape(len(r.steps), -1).shape[1] for r in runs}
+    if len(n) != 1:
+        raise ValueError("every run must have the same number of odometers")
+    for prev, run in itertools.pairwise(runs):
+        if run.take_cycle < prev.end_cycle:
+            raise ValueError(f"a run taken in cycle {run.take_cycle} overlaps the previous "
+                             f"one, which ends in cycle {prev.end_cycle}")
+    streams = [r.stream for r in runs]
+    waves = []
+    for i in range(n.pop()):
+        cycles, steps = [], []
+        for run, st in zip(runs, streams, strict=True):
+            c, s = st.edges(i)
+            cycles.append(c + run.take_cycle + EMULATOR_PIN_DELAY + latency)
+            steps.append(s)
+        waves.append(QuadratureWaveform.from_counts(np.concatenate(cycles),
+                                                    np.concatenate(steps), latency))
+    return waves
