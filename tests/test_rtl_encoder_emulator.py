@@ -330,7 +330,7 @@ def test_through_the_decoder_faults():
     assert [(c, int(tr.count[c, 0])) for c in extra] == expect
 
 
-def test_illegal_then_reverse_jumps_back():
+def test_illegal_then_reverse_jumps_back_and_strobes_while_merged_are_ignored():
     # the merged count's follower goes the other way: a second illegal transition, and
     # the pins end on the Gray state of the position again
     emu = EncoderEmulator(1)
@@ -344,6 +344,11 @@ def test_illegal_then_reverse_jumps_back():
     assert np.flatnonzero(tr.error[:, 0]).tolist() == [13 + lat, 23 + lat]
     assert not tr.count[:, 0].any()
     assert tr.position[-1, 0] == 0 and (tr.a[-1, 0], tr.b[-1, 0]) == GRAY[0]
+    # a strobe between the merged counts (cycle 15) is ignored: counts 32 and 42 are normal
+    tr = simulate(emu, 2 + 50 + 8, [(2, np.array([[1], [1], [1], [1]]), 10)],
+                  illegals=[(5, 0), (15, 0)], decoder_filter=1)
+    assert np.flatnonzero(tr.error[:, 0]).tolist() == [13 + lat]
+    assert np.flatnonzero(tr.count[:, 0]).tolist() == [33 + lat, 43 + lat]
 
 
 def test_parameters_are_checked(refused):
@@ -354,3 +359,38 @@ def test_parameters_are_checked(refused):
             n = kw.pop("n_odometers", 3)
             refused(lambda n=n, kw=kw: EncoderEmulator(n, **kw),
                     f"{name} must be an integer in {lo}..{hi}, not {bad!r}")
+
+
+class TakeWhenIdle(Elaboratable):
+    """Offers a step of -2 counts with period 1 whenever the emulator is idle."""
+
+    def __init__(self) -> None:
+        self.emu = EncoderEmulator(1, count_width=2, period_width=1)
+
+    def elaborate(self, platform) -> Module:
+        m = Module()
+        m.submodules.emu = emu = self.emu
+        m.d.comb += [emu.steps.valid.eq(~emu.running), emu.steps.payload[0].eq(-2),
+                     emu.period.eq(1)]
+        return m
+
+
+@pytest.mark.slow
+def test_underruns_and_clipped_saturate():
+    # P = 1 and |-2| > 1: every step is clipped, each one-step run ends in an underrun;
+    # a step is taken at ticks 0, 2, 4, ..., an underrun counted at ticks 1, 3, 5, ...
+    top = TakeWhenIdle()
+    emu = top.emu
+    seen = []
+
+    async def tb(ctx):
+        for ticks in (2 * 65534, 10):
+            await ctx.tick().repeat(ticks)
+            seen.append((ctx.get(emu.underruns), ctx.get(emu.clipped),
+                         ctx.get(emu.position[0])))
+
+    sim = Simulator(top)
+    sim.add_clock(1e-6)
+    sim.add_testbench(tb)
+    sim.run()
+    assert seen == [(65534, 65534, -65534), (65535, 65535, -65539)]
