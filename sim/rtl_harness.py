@@ -563,3 +563,45 @@ def run_with_nand(harness: RtlHarness, nand: NandAtPins, until_cycle: int,
             return event
         if harness.cycle >= until_cycle:
             return event
+
+
+def bench_idle(clocks: int = 10**7, repeats: int = 3, clock_hz: int = 3_686_400
+               ) -> dict[str, float]:
+    """Clocks per second of :meth:`RtlHarness.run` over ``clocks`` idle clocks of
+    ``odoscope_top`` (3 odometers, after the NAND start-up, the chip at its pins) and of
+    the bare loop of the same model (:meth:`RtlHarness.bare_loop`), the best of
+    ``repeats`` each, interleaved."""
+    import time
+
+    from ..host.format import NandGeometry
+    from ..host.onfi import ArrayTiming
+    from ..rtl.top import top_verilog
+
+    text, _ = top_verilog(3, clock_hz=clock_hz, link_baud=230_400, imu_baud=230_400,
+                          recorder={"max_blocks": 64, "max_pages_per_block": 64})
+    lib = build_harness(text, "odoscope_top", name="top-bench")
+    best = {"harness": 0.0, "bare": 0.0}
+    with RtlHarness(lib, clock_hz) as h:
+        h.reset(4)
+        nand = NandAtPins(h, NandChip(NandGeometry(2048, 64, 4, 32),
+                                      array=ArrayTiming().scaled(0.02)))
+        run_with_nand(h, nand, int(0.05 * clock_hz))  # the start-up scan
+        for _ in range(repeats):
+            start, t0 = h.cycle, time.perf_counter()
+            run_with_nand(h, nand, start + clocks)
+            best["harness"] = max(best["harness"], clocks / (time.perf_counter() - t0))
+            t0 = time.perf_counter()
+            h.bare_loop(clocks)
+            best["bare"] = max(best["bare"], clocks / (time.perf_counter() - t0))
+    best["overhead_pct"] = 100.0 * (best["bare"] / best["harness"] - 1.0)
+    return best
+
+
+if __name__ == "__main__":  # python -m odoscope.sim.rtl_harness: the idle benchmark
+    import platform
+
+    result = bench_idle()
+    print(f"odoscope_top, 3 odometers, 10^7 idle clocks ({platform.machine()}, "
+          f"{os.cpu_count()} cores): harness run() {result['harness']:,.0f} clocks/s, "
+          f"bare Verilator loop {result['bare']:,.0f} clocks/s, harness overhead "
+          f"{result['overhead_pct']:+.1f} %")

@@ -309,9 +309,13 @@ def test_strobes_last_one_cycle_and_nand_changes_return(loop_lib):
         e = h.run(200)
         assert (e.flags, e.cycle) == (EventFlag.NAND, 101)
         assert h.nand_outputs() == (1, 0, 0, 1, 1, 0, 0x85)
-        h.set_nand_inputs(0x05, 0)  # we_n follows rb_n, io_oe falls at the next edge
+        h.set_nand_inputs(0x86, 1)  # io_o alone changes while io_oe is high
         e = h.run(200)
         assert (e.flags, e.cycle) == (EventFlag.NAND, 102)
+        assert h.nand_outputs() == (1, 0, 0, 1, 1, 0, 0x86)
+        h.set_nand_inputs(0x05, 0)  # we_n follows rb_n, io_oe falls at the next edge
+        e = h.run(200)
+        assert (e.flags, e.cycle) == (EventFlag.NAND, 103)
         assert h.nand_outputs() == (1, 0, 0, 0, 1, 0, None)
         h.set_nand_inputs(0x06, 0)  # io_o changes while io_oe is low: no event
         assert h.run(200) == (EventFlag.DEADLINE, 200)
@@ -337,6 +341,20 @@ def test_refusals(loop_lib):
 # --------------------------------------------------------------------------- the logger
 
 
+class TracedNand(NandAtPins):
+    """NandAtPins that keeps the chip's outputs (io_i, rb_n) at each cycle they change."""
+
+    def __init__(self, harness: RtlHarness, chip: NandChip) -> None:
+        self.inputs: list[tuple[int, int, int]] = []
+        super().__init__(harness, chip)
+
+    def update(self) -> None:
+        super().update()
+        now = (self.harness.get("nand_io_i"), self.harness.get("nand_rb_n"))
+        if not self.inputs or self.inputs[-1][1:] != now:
+            self.inputs.append((self.harness.cycle, *now))
+
+
 class Logger:
     """odoscope_top in the harness with the NAND model at its pins, the host's command
     line (frames of host.protocol) and optionally an MTi-30 on the IMU line."""
@@ -345,7 +363,8 @@ class Logger:
         self.h = RtlHarness(lib, CLOCK_HZ)
         self.chip = NandChip(GEOMETRY, array=FAST, seed=1, bad_blocks=BAD_BLOCKS)
         self.h.reset(4)
-        self.nand = NandAtPins(self.h, self.chip)
+        self.nand = TracedNand(self.h, self.chip)
+        self.outputs: list[tuple[int, tuple]] = []  # NAND outputs at each change
         self.h.set_rx_baud("link", LINK_BAUD)
         self.splitter = p.FrameSplitter(p.MAX_REPLY_FRAME)
         self.frames: list[bytes] = []
@@ -372,6 +391,8 @@ class Logger:
         return None if nxt is None else math.ceil(nxt * CLOCK_HZ)
 
     def _on_event(self, e) -> bool:
+        if e.flags & EventFlag.NAND:
+            self.outputs.append((e.cycle, self.h.nand_outputs()))
         if e.flags & EventFlag.UART_LINK:
             got = self.h.take_bytes("link")
             self.wire += [(b.value, b.t_s) for b in got]
@@ -462,10 +483,11 @@ def test_a_factory_fresh_mti30_gets_configured(top_lib):
         log.close()
 
 
-def session(lib, per_clock_from: int | None) -> tuple[NandChip, list, list]:
+def session(lib, per_clock_from: int | None) -> tuple:
     """WRITE_CONFIG, ARM, STOP at fixed times after a fixed start-up, no motion; from
     cycle ``per_clock_from`` the chip is stepped at every clock. Returns the chip, the
-    link's bytes with their times and the replies."""
+    link's bytes with their times, the replies, the NAND outputs at each change and the
+    chip's outputs (io_i, rb_n) at each change, with their cycles."""
     log = Logger(lib)
     try:
         t0 = int(0.02 * CLOCK_HZ)
@@ -486,19 +508,21 @@ def session(lib, per_clock_from: int | None) -> tuple[NandChip, list, list]:
         else:
             log.run_to(end)
         replies = [p.parse_reply(p.decode_frame(f)) for f in log.frames]
-        return log.chip, log.wire, replies
+        return log.chip, log.wire, replies, log.outputs, log.nand.inputs
     finally:
         log.close()
 
 
 def test_stepping_at_events_equals_stepping_every_clock(top_lib):
     t0 = int(0.02 * CLOCK_HZ)
-    chip_a, wire_a, replies_a = session(top_lib, None)
-    chip_b, wire_b, replies_b = session(top_lib, t0)
+    chip_a, wire_a, replies_a, out_a, in_a = session(top_lib, None)
+    chip_b, wire_b, replies_b, out_b, in_b = session(top_lib, t0)
     assert [(r.command, r.status) for r in replies_a] == [
         (p.Command.WRITE_CONFIG, p.Status.OK), (p.Command.ARM, p.Status.OK),
         (p.Command.STOP, p.Status.OK)]
     assert wire_a == wire_b and replies_a == replies_b
+    assert out_a == out_b and len(out_a) > 10_000
+    assert in_a == in_b
     assert chip_a.raw() == chip_b.raw()
     assert chip_a.stats == chip_b.stats and chip_a.stats.programs >= 2
     values = {**p.config_defaults(REGS), "SAMPLING_DISTANCE": 24, "ENABLE_MASK": 0b011}
