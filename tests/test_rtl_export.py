@@ -260,11 +260,11 @@ def test_bad_options_are_one_line_errors_with_status_2(tmp_path, capsys, args, m
 
 
 def test_the_command_line_says_one_line_and_exits_2(tmp_path):
-    # as the engineer runs it: no traceback, no Amaranth warning about the refused top
+    # as the engineer runs it: no traceback, no Amaranth warning about the refused core
+    # (the 1-odometer core was built and is not written either)
     proc = subprocess.run([sys.executable, "-m", "odoscope.rtl.export", "--out", str(tmp_path),
-                           "--top", "odoscope_top", "--link-baud", "20000000"],
+                           "--top", "odoscope_core", "--odometers", "1", "17"],
                           capture_output=True, text=True)
     assert proc.returncode == 2
-    assert proc.stderr == "error: 20000000 baud at 50000000 Hz needs a divisor of at least 4, " \
-                          "not 2\n"
+    assert proc.stderr == "error: n_odometers must be an integer in 1..16, not 17\n"
     assert proc.stdout == "" and list(tmp_path.iterdir()) == []
