@@ -495,11 +495,11 @@ def session(lib, per_clock_from: int | None) -> tuple:
         schedule = [(0.0, p.Command.WRITE_CONFIG, p.pack_write_config(
                         [(REG["SAMPLING_DISTANCE"].address, 24),
                          (REG["ENABLE_MASK"].address, 0b011)])),
-                    (1.5e-3, p.Command.ARM, b""), (9e-3, p.Command.STOP, b"")]
+                    (1.5e-3, p.Command.ARM, b""), (12e-3, p.Command.STOP, b"")]
         for k, (dt, command, args) in enumerate(schedule):
             log.h.send("link", p.encode_request(command, k + 1, args), t0 / CLOCK_HZ + dt,
                        LINK_BAUD)
-        end = t0 + int(16e-3 * CLOCK_HZ)
+        end = t0 + int(26e-3 * CLOCK_HZ)  # after the session-end page (programs >= 2 below)
         if per_clock_from is not None:
             log.run_to(per_clock_from)
             while log.h.cycle < end:
