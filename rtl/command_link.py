@@ -98,7 +98,7 @@ def _saturate(value, bits: int) -> Value:
 
 
 class CommandLink(wiring.Component):
-    """Parameters: ``n_odometers`` (1..16), ``clock_hz`` (1 MHz .. 250 MHz),
+    """Parameters: ``n_odometers`` (1..16), ``clock_hz`` (0.5 MHz .. 250 MHz),
     ``link_baud`` (this line's rate, reported by IDENTIFY), ``imu_baud`` (the IMU_BAUD
     register's reset, one of ``host.protocol.IMU_BAUDS``), ``firmware_id`` (u32),
     the core's ``short_width``, ``filter_width``, ``timeout_width``, ``error_width`` and
@@ -124,7 +124,7 @@ class CommandLink(wiring.Component):
                  max_blocks: int = 4096, tx_depth: int = 256,
                  read_timeout_us: int = 1000) -> None:
         self.n_odometers = check_int("n_odometers", n_odometers, 1, MAX_ODOMETERS)
-        self.clock_hz = check_int("clock_hz", clock_hz, 1_000_000, 250_000_000)
+        self.clock_hz = check_int("clock_hz", clock_hz, 500_000, 250_000_000)
         self.link_baud = check_int("link_baud", link_baud, 1, 2**32 - 1)
         self.firmware_id = check_int("firmware_id", firmware_id, 0, 2**32 - 1)
         self.read_timeout_us = check_int("read_timeout_us", read_timeout_us, 1, 1_000_000)

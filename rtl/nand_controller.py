@@ -83,7 +83,7 @@ class NandController(wiring.Component):
 
     Parameters:
 
-    - ``clock_hz``: the clock (1 MHz .. 250 MHz); every timing is converted for it.
+    - ``clock_hz``: the clock (0.5 MHz .. 250 MHz); every timing is converted for it.
     - ``max_timing_mode``: the fastest ONFI timing mode the build supports (0..5).
     - ``reset_timeout_us`` (power-on, RESET), ``read_timeout_us`` (PAGE READ, READ
       PARAMETER PAGE, SET FEATURES), ``program_timeout_us``, ``erase_timeout_us``: the
@@ -104,7 +104,7 @@ class NandController(wiring.Component):
                  io_delay_ns: float = 10, max_page_size: int = 8192,
                  max_spare_size: int = 1024, max_pages_per_block: int = 512,
                  max_blocks: int = 32768, max_row_cycles: int = 3) -> None:
-        self.clock_hz = _integer("clock_hz", clock_hz, 1_000_000, 250_000_000)
+        self.clock_hz = _integer("clock_hz", clock_hz, 500_000, 250_000_000)
         self.max_timing_mode = _integer("max_timing_mode", max_timing_mode, 0,
                                         len(onfi.TIMING_MODES) - 1)
         timeouts = {}

@@ -105,7 +105,7 @@ class RecorderStatusSignature(wiring.Signature):
 class Recorder(wiring.Component):
     """Parameters:
 
-    - ``n_odometers`` (1..16), ``clock_hz`` (1 MHz .. 250 MHz: the controller's timings
+    - ``n_odometers`` (1..16), ``clock_hz`` (0.5 MHz .. 250 MHz: the controller's timings
       and the session header's clock);
     - ``max_timing_mode`` (0..5): the fastest ONFI timing mode the build supports;
     - geometry limits: ``max_blocks`` (bad-block table; blocks beyond are not used),
@@ -129,7 +129,7 @@ class Recorder(wiring.Component):
                  timeout_width: int = 24, scan_bytes: int = 4,
                  controller: dict | None = None) -> None:
         self.n_odometers = check_int("n_odometers", n_odometers, 1, MAX_ODOMETERS)
-        self.clock_hz = check_int("clock_hz", clock_hz, 1_000_000, 250_000_000)
+        self.clock_hz = check_int("clock_hz", clock_hz, 500_000, 250_000_000)
         self.max_timing_mode = check_int("max_timing_mode", max_timing_mode, 0, 5)
         self.max_blocks = check_int("max_blocks", max_blocks, 1, 1 << 20)
         self.max_pages_per_block = check_int("max_pages_per_block", max_pages_per_block,

@@ -110,7 +110,7 @@ def _options(name: str, options: dict | None) -> dict:
 
 class Top(wiring.Component):
     """The logger (module docstring). Parameters: ``n_odometers`` (1..16), ``clock_hz``
-    (1 MHz .. 250 MHz), ``timing_mode`` (0..5), ``link_baud`` (a divisor of at least 4
+    (0.5 MHz .. 250 MHz), ``timing_mode`` (0..5), ``link_baud`` (a divisor of at least 4
     within 2 %: :func:`~odoscope.rtl.uart_rx.divisor_for`), ``imu_baud`` (one of
     IMU_BAUDS), ``firmware_id`` (u32), ``autostart`` (bool), ``led_slot_cycles``
     (1..2**32-1, default ``clock_hz // 16``), ``recorder``, ``imu``, ``link`` (dicts of
@@ -124,7 +124,7 @@ class Top(wiring.Component):
                  led_slot_cycles: int | None = None, recorder: dict | None = None,
                  imu: dict | None = None, link: dict | None = None) -> None:
         self.n_odometers = check_int("n_odometers", n_odometers, 1, MAX_ODOMETERS)
-        self.clock_hz = check_int("clock_hz", clock_hz, 1_000_000, 250_000_000)
+        self.clock_hz = check_int("clock_hz", clock_hz, 500_000, 250_000_000)
         self.timing_mode = check_int("timing_mode", timing_mode, 0, 5)
         self.link_baud = check_int("link_baud", link_baud, 1200, 50_000_000)
         if isinstance(imu_baud, bool) or imu_baud not in IMU_BAUDS:

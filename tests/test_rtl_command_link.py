@@ -689,8 +689,8 @@ def test_both_slots_full_counts_a_link_overrun():
 
 def test_parameters_checked(refused):
     refused(lambda: CommandLink(0), "n_odometers must be an integer in 1..16, not 0")
-    refused(lambda: CommandLink(clock_hz=999_999),
-            "clock_hz must be an integer in 1000000..250000000, not 999999")
+    refused(lambda: CommandLink(clock_hz=499_999),
+            "clock_hz must be an integer in 500000..250000000, not 499999")
     refused(lambda: CommandLink(read_timeout_us=0),
             "read_timeout_us must be an integer in 1..1000000, not 0")
     refused(lambda: CommandLink(firmware_id=-1),

@@ -421,10 +421,10 @@ def test_program_and_read_take_the_documented_clocks_per_byte(max_mode):
 
 
 def test_bad_parameters_are_refused(refused):
-    refused(lambda: NandController(0), "clock_hz must be an integer in 1000000..250000000, "
+    refused(lambda: NandController(0), "clock_hz must be an integer in 500000..250000000, "
             "not 0")
     refused(lambda: NandController(50e6), "clock_hz must be an integer in "
-            "1000000..250000000, not 50000000.0")
+            "500000..250000000, not 50000000.0")
     refused(lambda: NandController(max_timing_mode=6),
             "max_timing_mode must be an integer in 0..5, not 6")
     refused(lambda: NandController(max_timing_mode=True),

@@ -21,8 +21,8 @@ from odoscope.rtl.storage_interface import FlashAccessSignature, StorageStatusSi
 
 def test_parameters_are_checked(refused):
     refused(lambda: Recorder(0), "n_odometers must be an integer in 1..16, not 0")
-    refused(lambda: Recorder(3, clock_hz=999_999),
-            "clock_hz must be an integer in 1000000..250000000, not 999999")
+    refused(lambda: Recorder(3, clock_hz=499_999),
+            "clock_hz must be an integer in 500000..250000000, not 499999")
     refused(lambda: Recorder(3, max_timing_mode=6),
             "max_timing_mode must be an integer in 0..5, not 6")
     refused(lambda: Recorder(3, max_blocks=0),

@@ -32,8 +32,8 @@ PINS = {
 
 def test_parameters_are_checked(refused):
     refused(lambda: Top(0), "n_odometers must be an integer in 1..16, not 0")
-    refused(lambda: Top(3, clock_hz=999_999),
-            "clock_hz must be an integer in 1000000..250000000, not 999999")
+    refused(lambda: Top(3, clock_hz=499_999),
+            "clock_hz must be an integer in 500000..250000000, not 499999")
     refused(lambda: Top(3, timing_mode=6), "timing_mode must be an integer in 0..5, not 6")
     refused(lambda: Top(3, link_baud=0), "link_baud must be an integer in 1200..50000000, not 0")
     refused(lambda: Top(3, clock_hz=2_000_000, link_baud=921600),
