@@ -49,7 +49,7 @@ from .rtl_system import system_verilog
 from .streams import CountStream, ImuStream
 
 __all__ = ["CLOCK_HZ", "IMU_BAUD", "LINK_BAUD", "STEP_S", "EngineError", "RtlOptions",
-           "RtlResult", "SystemBench", "run_rtl"]
+           "RtlResult", "SimSerial", "SystemBench", "run_rtl"]
 
 #: The scaled clock of the simulated logger: every timing of the gateware follows it and
 #: the session header records it (timestamps are cycles of this clock).
@@ -122,6 +122,7 @@ class SystemBench:
         self.frames: list[bytes] = []
         self.tag = 0
         self.arm_cycle: int | None = None
+        self._serial_rx: bytearray | None = None  # the link's bytes, while serial() is used
         self.lookahead_s = 0.0  # how far ahead the MTi's output is produced
         mti.power_on(self.h.t_s)
         self._play()
@@ -153,9 +154,11 @@ class SystemBench:
         if e.flags & EventFlag.ARMED and self.arm_cycle is None and self.h.get("armed"):
             self.arm_cycle = e.cycle
         if e.flags & EventFlag.UART_LINK:
-            got = self.h.take_bytes("link")
-            self.frames += self.splitter.feed(bytes(b.value for b in got
-                                                    if not b.framing_error))
+            got = bytes(b.value for b in self.h.take_bytes("link") if not b.framing_error)
+            if self._serial_rx is not None:
+                self._serial_rx += got
+                return True
+            self.frames += self.splitter.feed(got)
         if e.flags & EventFlag.UART_IMU:
             for b in self.h.take_bytes("imu"):
                 if not b.framing_error:
@@ -227,6 +230,12 @@ class SystemBench:
         for k in range(0, len(pairs), p.MAX_WRITES):
             self.ok(p.Command.WRITE_CONFIG, p.pack_write_config(pairs[k:k + p.MAX_WRITES]))
 
+    def serial(self, poll_s: float = 2e-3) -> SimSerial:
+        """A pyserial-like port on the command line for :class:`~odoscope.host.device.
+        Device`: a read runs the simulation (up to ``poll_s`` of simulated time) until
+        the logger has sent something. While it is open, :meth:`request` is not used."""
+        return SimSerial(self, poll_s)
+
     def imu_stream(self) -> ImuStream:
         """The IMU packets the core took, in the golden model's cycles (arm = 0)."""
         cycles, words = self.h.imu_beats()
@@ -241,6 +250,50 @@ class SystemBench:
                          bits[:, 0].view(np.float32), bits[:, 1].view(np.float32),
                          bits[:, 2].view(np.float32),
                          np.array([(v >> 96) & 0xFFFF for _, v in keep], np.uint16))
+
+
+class SimSerial:
+    """The host's end of the simulated command line as a pyserial-like object (see
+    :meth:`SystemBench.serial`): the real host client runs against the RTL in the same
+    thread, and the simulation advances only while the client waits for bytes."""
+
+    def __init__(self, bench: SystemBench, poll_s: float) -> None:
+        self.bench = bench
+        self.poll_cycles = max(1, round(poll_s * bench.clock_hz))
+        bench._serial_rx = bytearray()
+        # no return per byte: the bytes are collected after each poll
+        bench.h.set_rx_baud("link", bench.link_baud, events=False)
+
+    @property
+    def in_waiting(self) -> int:
+        return len(self.bench._serial_rx or b"")
+
+    def write(self, data: bytes) -> int:
+        b = self.bench
+        b.h.send("link", bytes(data), b.h.t_s, b.link_baud)
+        return len(data)
+
+    def flush(self) -> None:
+        pass
+
+    def read(self, size: int = 1) -> bytes:
+        b = self.bench
+        buf = b._serial_rx
+        assert buf is not None, "the port is closed"
+        if not buf:
+            b.run_to(b.h.cycle + self.poll_cycles)
+            buf += bytes(x.value for x in b.h.take_bytes("link") if not x.framing_error)
+        out = bytes(buf[:size])
+        del buf[:size]
+        return out
+
+    def reset_input_buffer(self) -> None:
+        if self.bench._serial_rx is not None:
+            self.bench._serial_rx.clear()
+
+    def close(self) -> None:
+        self.bench._serial_rx = None
+        self.bench.h.set_rx_baud("link", self.bench.link_baud)
 
 
 #: Cycle numbering. The harness's cycle c is the clock cycle after rising edge c; the
@@ -291,10 +344,14 @@ def _attitude(run: SimRun, t0: list[float]) -> Callable:
 
 
 def run_rtl(run: SimRun, options: RtlOptions | None = None, *,
-            progress: Callable[[float], None] | None = None) -> RtlResult:
+            progress: Callable[[float], None] | None = None,
+            download: Path | None = None) -> RtlResult:
     """Record ``run`` (made with ``clock_hz`` = the options' clock and a step of a whole
     number of cycles) with the gateware in Verilator. ``progress(fraction)`` is called
-    now and then. EngineError when the logger does not start, configure, arm or stop."""
+    now and then. ``download``: after the session, the host client
+    (:class:`~odoscope.host.device.Device`) downloads the flash over the simulated command
+    line to this file, as ``odoscope device download`` does. EngineError when the logger
+    does not start, configure, arm or stop."""
     o = options or RtlOptions()
     h = run.header
     if h.clock_hz != o.clock_hz:
@@ -347,6 +404,12 @@ def run_rtl(run: SimRun, options: RtlOptions | None = None, *,
         status = bench.wait_status(lambda st: st["state"] == p.State.IDLE,
                                    "the end of the session", 5.0)
         imu = bench.imu_stream()
+        if download is not None:
+            from ..host.device import Device
+
+            with Device("simulated logger", baud=LINK_BAUD, timeout=60.0,
+                        serial=bench.serial()) as dev:
+                dev.download(download)
         clocks = bench.h.cycle
     header = p.header_from_registers(regs, values, clock_hz=o.clock_hz,
                                      firmware_id=o.firmware_id,
