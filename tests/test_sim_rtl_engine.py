@@ -1,0 +1,240 @@
+"""The RTL engine (odoscope.sim.rtl_engine): a simulated PIG run through the whole
+gateware in the Verilator harness, its NAND dump decoded by the host's reader.
+
+Every test decodes the chip the logger left (``host.reader``: scan, the session of the
+header the logger reported, its records) and compares the records bit for bit with the
+golden model's (sim/golden.py) for the stimulus the RTL got:
+
+- a few seconds of the paper's test circuit on a small chip: equal records, the STATUS
+  counters, the header the logger wrote against the run's, the IMU moving;
+- faults on the way (a factory bad block and a failed program in the session's blocks,
+  damaged MTi-30 messages, encoder glitches shorter than the decoder's filter): still
+  equal, and STATUS counts each fault;
+- a full lap (slow);
+- the engine's refusal of a run simulated at another clock.
+
+Ref: docs/harness.md (the harness, its time base), docs/encoder_emulator.md (the step
+rule and the glitches), docs/nand.md (bad blocks, program failures).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+from amaranth.hdl import Elaboratable
+
+from odoscope.host import reader
+from odoscope.host.format import NandGeometry, SessionHeader
+from odoscope.rtl.top import Top
+from odoscope.sim import hdl
+from odoscope.sim import rtl_engine as engine
+from odoscope.sim.mti30 import Faults
+from odoscope.sim.pig import SimRun, simulate_run
+from odoscope.sim.streams import CountStream
+
+N = 3
+#: Pages of a session of a few seconds: header, data pages (37 records each), end page;
+#: 4 pages per block so that a session spans blocks.
+GEOMETRY = NandGeometry(2048, 64, 4, 64)
+
+
+def _mark_used(obj: object, seen: set[int]) -> None:
+    """Mark a probe-built component and its subcomponents used (no Amaranth warning)."""
+    if not isinstance(obj, Elaboratable) or id(obj) in seen:
+        return
+    seen.add(id(obj))
+    obj._MustUse__used = True
+    for value in vars(obj).values():
+        _mark_used(value, seen)
+
+
+def _clock_hz() -> int:
+    """The engine's clock once the gateware accepts it, else the slowest clock every IMU
+    baud allows (as tests/test_sim_rtl_harness.py)."""
+    try:
+        top = Top(N, clock_hz=engine.CLOCK_HZ, link_baud=engine.LINK_BAUD,
+                  imu_baud=engine.IMU_BAUD)
+    except ValueError:
+        return 3_686_400
+    _mark_used(top, set())
+    return engine.CLOCK_HZ
+
+
+CLOCK_HZ = _clock_hz()
+
+
+def paper_run(seconds: float | None, seed: int = 1) -> SimRun:
+    """One lap of the paper's test circuit at the engine's step, cut to its first
+    ``seconds`` (None: the whole lap)."""
+    run = simulate_run("paper-test-circuit", laps=1, n_odometers=N, seed=seed,
+                       clock_hz=CLOCK_HZ, step_s=engine.STEP_S)
+    if seconds is not None:
+        k = round(seconds / engine.STEP_S)
+        run.counts = CountStream(run.counts.counts[:k], run.counts.period_cycles)
+    return run
+
+
+def run_engine(run: SimRun, **options) -> engine.RtlResult:
+    hdl.require("verilator")
+    return engine.run_rtl(run, engine.RtlOptions(clock_hz=CLOCK_HZ, geometry=GEOMETRY,
+                                                 **options))
+
+
+def decode(result: engine.RtlResult, tmp_path: Path) -> tuple[SessionHeader, np.ndarray]:
+    """The header and the records of the logger's session, read from the chip's dump."""
+    path = tmp_path / "chip.img"
+    result.chip.dump(path)
+    scan = reader.scan_image(path)
+    found = [s for s in scan.sessions if s.session_id == result.header.session_id]
+    assert len(found) == 1, [s.summary() for s in scan.sessions]
+    session = found[0]
+    assert session.header is not None, session.summary()
+    chunks = list(scan.iter_records(session))
+    records = np.concatenate(chunks) if chunks else np.zeros(0, result.golden.dtype)
+    return session.header, records
+
+
+def assert_records_equal(got: np.ndarray, want: np.ndarray) -> None:
+    """Bit for bit; on a mismatch the first differing pair is shown."""
+    assert got.dtype == want.dtype
+    if np.array_equal(got, want):
+        return
+    n = min(len(got), len(want))
+    diff = [k for k in range(n) if got[k].tobytes() != want[k].tobytes()]
+    if diff:
+        k = diff[0]
+        pytest.fail(f"{len(diff)} of {n} records differ (and {len(got)} vs {len(want)} "
+                    f"records); first at {k}:\n  rtl    {got[k]}\n  golden {want[k]}")
+    pytest.fail(f"{len(got)} records decoded, the golden model has {len(want)}")
+
+
+def assert_header_matches(got: SessionHeader, run: SimRun) -> None:
+    """The logger's header carries the run's session parameters (float32 as on the
+    chip); the session id is the logger's own."""
+    want = run.header
+    assert got.n_odometers == want.n_odometers
+    assert got.sampling_distance == want.sampling_distance
+    assert got.clock_hz == want.clock_hz == CLOCK_HZ
+    f32 = np.float32
+    assert [f32(v) for v in got.counts_per_m] == [f32(v) for v in want.counts_per_m]
+    assert [f32(v) for v in got.angle_deg] == [f32(v) for v in want.angle_deg]
+    assert f32(got.odometer_radius_m) == f32(want.odometer_radius_m)
+    assert f32(got.pipe_outer_diameter_m) == f32(want.pipe_outer_diameter_m)
+    assert got.enable_mask == (want.enable_mask if want.enable_mask is not None
+                               else 2**N - 1)
+
+
+@pytest.fixture(scope="module")
+def clean():
+    """Three seconds of the paper's circuit, no faults."""
+    run = paper_run(3.0)
+    return run, run_engine(run)
+
+
+def test_seconds_of_the_paper_circuit_equal_the_golden_model(clean, tmp_path):
+    run, result = clean
+    header, records = decode(result, tmp_path)
+    assert_records_equal(records, result.golden)
+    assert len(records) > 50
+    st = result.status
+    assert st["records"] == st["samples"] == len(result.golden)
+    assert st["overflows"] == st["lost_records"] == 0
+    assert st["qep_errors"] == st["program_failures"] == st["bad_blocks"] == 0
+    assert st["imu_bad_checksum"] == st["imu_truncated"] == 0
+    assert header.session_id == result.header.session_id == st["session_id"]
+    assert_header_matches(header, run)
+    # the records saw the IMU move and the counters count
+    for name in ("imu_roll", "imu_pitch", "imu_yaw", "imu_counter"):
+        assert len(np.unique(records[name])) > 10, name
+    assert np.all(np.diff(records["sample_index"].astype(np.int64)) == 1)
+    assert int(np.abs(records["long"]).max()) > 100
+    # the IMU packets the core took: one per step (400 Hz) from the arm to the STOP
+    assert len(result.imu.cycle) >= len(run.counts.counts)
+    assert np.median(np.diff(result.imu.cycle)) == pytest.approx(run.counts.period_cycles,
+                                                                 abs=2)
+    assert result.clocks > len(run.counts.counts) * run.counts.period_cycles
+
+
+def test_the_records_are_those_of_the_stimulus(clean, tmp_path):
+    """The golden records come from the run's counts: a golden model fed other counts
+    (one step later) differs, so the equality above is not one of two empty or
+    stimulus-blind outputs."""
+    from odoscope.sim import golden
+
+    run, result = clean
+    _, records = decode(result, tmp_path)
+    counts = run.counts.counts
+    late = CountStream(np.concatenate([np.zeros((2, N), np.int32), counts[:-1]]),
+                       run.counts.period_cycles)
+    other = golden.run(result.header, late, result.imu,
+                       imu_timeout_cycles=CLOCK_HZ // 100)
+    assert not np.array_equal(records, other)
+
+
+#: Faults on the way (two seconds of the circuit: a session of rows 0..4, the header,
+#: three data pages and the end page, in blocks 0 and 1), each with the STATUS counters
+#: it must leave.
+FAULTS = {
+    # block 1 (the end page's) is a factory bad block, row 2 (the second data page)
+    # fails its program: block 0 grows bad, the page is written again at row 8 (block 2)
+    "nand": ({"factory_bad_blocks": [1], "program_failures": [2]},
+             {"bad_blocks": 2, "program_failures": 1, "qep_errors": 0}),
+    # about 5 % bad checksums, 4 % cut messages, 8 % with corrupted bytes
+    "imu": ({"imu_faults": Faults(seed=7, bad_checksum_rate=0.05, truncate_rate=0.04,
+                                  corrupt_rate=0.002)},
+            {"bad_blocks": 0, "program_failures": 0, "qep_errors": 0}),
+    # glitches of 2 cycles, shorter than the decoder's filter, one at rest (step 5), the
+    # others while the odometers count
+    "glitches": ({"glitches": [(0, 5), (1, 150), (2, 300), (0, 500), (2, 700)],
+                  "glitch_cycles": 2},
+                 {"bad_blocks": 0, "program_failures": 0, "qep_errors": 0}),
+}
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("fault", sorted(FAULTS))
+def test_faults_lose_and_alter_no_record(fault, tmp_path):
+    options, counters = FAULTS[fault]
+    run = paper_run(2.0, seed=2)
+    result = run_engine(run, **options)
+    _, records = decode(result, tmp_path)
+    assert_records_equal(records, result.golden)
+    st = result.status
+    assert len(records) > 50
+    assert st["records"] == st["samples"] == len(result.golden)
+    assert st["overflows"] == st["lost_records"] == 0
+    for name, value in counters.items():
+        assert st[name] == value, (name, st)
+    assert result.chip.stats.program_failures == st["program_failures"]
+    if fault == "imu":
+        assert st["imu_bad_checksum"] > 0 and st["imu_truncated"] > 0, st
+        assert len(np.unique(records["imu_yaw"])) > 10  # the IMU still reached the records
+    else:
+        assert st["imu_bad_checksum"] == st["imu_truncated"] == 0, st
+    if fault == "glitches":
+        moving = [abs(int(run.counts.counts[step, i])) > 0 for i, step in options["glitches"]]
+        assert moving == [False, True, True, True, True]
+
+
+@pytest.mark.slow
+def test_a_lap_of_the_paper_circuit_equals_the_golden_model(tmp_path):
+    run = paper_run(None)
+    result = run_engine(run)
+    _, records = decode(result, tmp_path)
+    assert_records_equal(records, result.golden)
+    assert result.status["records"] == len(result.golden)
+    assert result.status["overflows"] == 0
+    assert len(records) > 1000
+    print(f"lap: {len(records)} records, {result.clocks} clocks, {result.wall_s:.1f} s wall "
+          f"({result.clocks / result.wall_s:,.0f} clocks/s)")
+
+
+def test_a_run_at_another_clock_is_refused():
+    run = simulate_run("paper-test-circuit", laps=1, n_odometers=N, seed=1,
+                       clock_hz=2 * CLOCK_HZ, step_s=engine.STEP_S)
+    with pytest.raises(engine.EngineError) as info:
+        engine.run_rtl(run, engine.RtlOptions(clock_hz=CLOCK_HZ))
+    assert str(info.value) == (f"the run was simulated at {2 * CLOCK_HZ} Hz, the logger "
+                               f"runs at {CLOCK_HZ} Hz")
