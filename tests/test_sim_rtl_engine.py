@@ -19,6 +19,7 @@ rule and the glitches), docs/nand.md (bad blocks, program failures).
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 
 import numpy as np
@@ -171,6 +172,60 @@ def test_the_records_are_those_of_the_stimulus(clean, tmp_path):
     other = golden.run(result.header, late, result.imu,
                        imu_timeout_cycles=CLOCK_HZ // 100)
     assert not np.array_equal(records, other)
+
+
+def counts_for_events(run: SimRun, targets: list[int], steps: int) -> np.ndarray:
+    """Counts of ``steps`` run steps (odometer 0 only, at most one count per 4 cycles)
+    whose sampling events fall exactly in the golden cycles ``targets`` (the engine puts
+    one step of rest first: run step j is golden step j + 1, cycles (j + 1) P + 1 ..
+    (j + 2) P; count k of n in a step lands ceil(k P / n) cycles into it,
+    sim/streams.py). Each event takes the counts of its own step and the step before."""
+    period = run.counts.period_cycles
+    sd = run.header.sampling_distance
+    most = period // 4
+    counts = np.zeros((steps, N), np.int32)
+    since = 0  # counts after the last event
+    for t in targets:
+        step = (t - 1) // period
+        d = t - step * period
+        for n in range(most, 0, -1):
+            k = d * n // period
+            if 0 < k <= n and math.ceil(k * period / n) == d and 0 <= sd - since - k <= most:
+                break
+        else:
+            raise AssertionError(f"no counts put an event at cycle {t}")
+        counts[step - 2, 0] = sd - since - k
+        counts[step - 1, 0] = n
+        since = n - k
+    return counts
+
+
+def test_records_in_the_cycles_of_imu_packets_hold_the_right_packet(clean, tmp_path):
+    """Sampling events in the cycles around the IMU beats (two cycles before to two
+    after): which packet a record holds depends on the beat's cycle to the clock, so the
+    engine's cycle bookkeeping of the beats is checked exactly (the long runs hit such a
+    cycle only by chance)."""
+    from odoscope.sim import golden
+
+    base = clean[1].imu.cycle  # the same seed and options: the same IMU timing
+    run = paper_run(None)
+    targets = [int(base[8 + 6 * i]) + off for i, off in enumerate([-2, -1, 0, 1, 2] * 3)]
+    steps = targets[-1] // run.counts.period_cycles + 4
+    run.counts = CountStream(counts_for_events(run, targets, steps), run.counts.period_cycles)
+    result = run_engine(run)
+    m = np.searchsorted(result.imu.cycle, targets[-1] + run.counts.period_cycles)
+    assert np.array_equal(result.imu.cycle[:m], base[:m])
+    _, records = decode(result, tmp_path)
+    assert records["timestamp"].tolist() == targets
+    assert_records_equal(records, result.golden)
+    # the test can tell: the IMU beats a cycle early or late give other records
+    for shift in (-1, 1):
+        imu = result.imu
+        moved = type(imu)(imu.cycle + shift, imu.roll, imu.pitch, imu.yaw, imu.counter)
+        stream = CountStream(np.concatenate([np.zeros((1, N), np.int32), run.counts.counts]),
+                             run.counts.period_cycles)
+        other = golden.run(result.header, stream, moved, imu_timeout_cycles=CLOCK_HZ // 100)
+        assert not np.array_equal(other, records), shift
 
 
 #: Faults on the way (two seconds of the circuit: a session of rows 0..4, the header,
