@@ -200,14 +200,16 @@ def counts_for_events(run: SimRun, targets: list[int], steps: int) -> np.ndarray
     return counts
 
 
-def test_records_in_the_cycles_of_imu_packets_hold_the_right_packet(clean, tmp_path):
+def test_records_in_the_cycles_of_imu_packets_hold_the_right_packet(tmp_path):
     """Sampling events in the cycles around the IMU beats (two cycles before to two
     after): which packet a record holds depends on the beat's cycle to the clock, so the
     engine's cycle bookkeeping of the beats is checked exactly (the long runs hit such a
     cycle only by chance)."""
     from odoscope.sim import golden
 
-    base = clean[1].imu.cycle  # the same seed and options: the same IMU timing
+    # the IMU timing of a short run: the same seed and options give the same timing
+    # whatever the counts (they are loaded after the arm)
+    base = run_engine(paper_run(0.3)).imu.cycle
     run = paper_run(None)
     targets = [int(base[8 + 6 * i]) + off for i, off in enumerate([-2, -1, 0, 1, 2] * 3)]
     steps = targets[-1] // run.counts.period_cycles + 4
