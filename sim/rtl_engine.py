@@ -28,6 +28,7 @@ request is fixed (no wall-clock waits), the MTi-30 emulator is seeded.
 
 from __future__ import annotations
 
+import functools
 import math
 import time
 from collections.abc import Callable, Sequence
@@ -343,6 +344,17 @@ def _attitude(run: SimRun, t0: list[float]) -> Callable:
     return attitude
 
 
+@functools.cache
+def _system_build(n: int, clock_hz: int, firmware_id: int, glitch_cycles: int
+                  ) -> tuple[Path, tuple[p.Register, ...]]:
+    """The harness library of ``odoscope_system`` for these options and its register map
+    (the Verilog is generated once per process; the library is cached on disk)."""
+    text, system = system_verilog(n, clock_hz=clock_hz, link_baud=LINK_BAUD,
+                                  imu_baud=IMU_BAUD, firmware_id=firmware_id,
+                                  glitch_cycles=glitch_cycles)
+    return build_harness(text, "odoscope_system", name=f"system{n}"), system.top.link.regs
+
+
 def run_rtl(run: SimRun, options: RtlOptions | None = None, *,
             progress: Callable[[float], None] | None = None,
             download: Path | None = None) -> RtlResult:
@@ -360,11 +372,7 @@ def run_rtl(run: SimRun, options: RtlOptions | None = None, *,
     n = h.n_odometers
     period = run.counts.period_cycles
     t_wall = time.perf_counter()
-    text, system = system_verilog(n, clock_hz=o.clock_hz, link_baud=LINK_BAUD,
-                                  imu_baud=IMU_BAUD, firmware_id=o.firmware_id,
-                                  glitch_cycles=o.glitch_cycles)
-    lib = build_harness(text, "odoscope_system", name=f"system{n}")
-    regs = system.top.link.regs
+    lib, regs = _system_build(n, o.clock_hz, o.firmware_id, o.glitch_cycles)
     chip = NandChip(o.geometry, array=o.array, seed=o.seed,
                     bad_blocks=list(o.factory_bad_blocks),
                     fail_program=list(o.program_failures))
