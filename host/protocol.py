@@ -861,11 +861,15 @@ class Register:
 
 
 def register_map(n_odometers: int, *, short_width: int = 20, filter_width: int = 8,
-                 timeout_width: int = 24, imu_baud: int = 460800) -> tuple[Register, ...]:
+                 timeout_width: int = 24, imu_baud: int = 460800,
+                 imu_bauds: Iterable[int] = IMU_BAUDS) -> tuple[Register, ...]:
     """The configuration registers of a core with these parameters (those of
-    ``rtl.core_interface.CoreControlSignature``), addresses dense from 0; ``imu_baud``
-    (one of :data:`IMU_BAUDS`) is the IMU_BAUD register's reset, the IMU's target baud
-    from power-up.
+    ``rtl.core_interface.CoreControlSignature``), addresses dense from 0; ``imu_bauds``
+    (a non-empty subset of :data:`IMU_BAUDS`: the bauds the build's clock reaches,
+    ``rtl.imu_receiver.reachable_imu_bauds``) are the IMU_BAUD register's choices, its
+    ``lo``/``hi`` their smallest and largest, so a write of another baud is refused
+    (OUT_OF_RANGE); ``imu_baud`` (one of them) is its reset, the IMU's target baud from
+    power-up.
 
     Resets that do not fit a narrow core are clipped to its maximum (SAMPLING_DISTANCE
     800, FILTER_CYCLES 3, IMU_TIMEOUT 50 ms at 50 MHz). ValueError
@@ -875,8 +879,9 @@ def register_map(n_odometers: int, *, short_width: int = 20, filter_width: int =
     sw = _param("short_width", short_width, 2, 32)
     fw = _param("filter_width", filter_width, 1, 16)
     tw = _param("timeout_width", timeout_width, 1, 32)
-    if isinstance(imu_baud, bool) or imu_baud not in IMU_BAUDS:
-        raise ValueError(f"imu_baud must be one of {', '.join(map(str, IMU_BAUDS))}, "
+    bauds = _imu_bauds(imu_bauds)
+    if isinstance(imu_baud, bool) or imu_baud not in bauds:
+        raise ValueError(f"imu_baud must be one of {', '.join(map(str, bauds))}, "
                          f"not {imu_baud!r}")
     sd_max = 2 ** (sw - 1) - 1
     f_max = 2**fw - 1
@@ -898,9 +903,11 @@ def register_map(n_odometers: int, *, short_width: int = 20, filter_width: int =
     add("IMU_TIMEOUT", "uint", 1, t_max, min(t_max, DEFAULT_CLOCK_HZ // 20),
         "clock cycles without a valid IMU packet before the IMU is stale (reset: 50 ms at "
         "50 MHz, 20 missed 400 Hz packets)")
-    add("IMU_BAUD", "uint", IMU_BAUDS[0], IMU_BAUDS[-1], imu_baud,
-        "IMU line rate, baud (reset: the build's `imu_baud`, 460800 unless set)",
-        choices=IMU_BAUDS)
+    add("IMU_BAUD", "uint", bauds[0], bauds[-1], imu_baud,
+        "IMU line rate, baud: one of the build's IMU bauds, those with a UART divisor at "
+        "its clock (all four at 50 MHz); reset: the build's `imu_baud`, 460800 unless "
+        "set",
+        choices=bauds)
     add("ODOMETER_RADIUS", "f32", 0, u32, f32_bits(0.1365),
         "radius of the circle of odometer contact points, metres", f32_rule="positive",
         header_field="odometer_radius_m")
@@ -916,6 +923,20 @@ def register_map(n_odometers: int, *, short_width: int = 20, filter_width: int =
             f"angular position of odometer {i} around the tool, degrees", f32_rule="finite",
             header_field="angle_deg", header_index=i)
     return tuple(regs)
+
+
+def _imu_bauds(imu_bauds: Iterable[int]) -> tuple[int, ...]:
+    """``imu_bauds`` as a sorted tuple; ValueError unless it is a non-empty subset of
+    IMU_BAUDS."""
+    try:
+        bauds = tuple(imu_bauds)
+    except TypeError:
+        bauds = None
+    if (not bauds or any(isinstance(b, bool) or b not in IMU_BAUDS for b in bauds)
+            or len(set(bauds)) != len(bauds)):
+        raise ValueError(f"imu_bauds must be distinct bauds of "
+                         f"{', '.join(map(str, IMU_BAUDS))}, not {imu_bauds!r}")
+    return tuple(sorted(bauds))
 
 
 def _param(name: str, value, lo: int, hi: int) -> int:

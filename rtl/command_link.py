@@ -99,8 +99,11 @@ def _saturate(value, bits: int) -> Value:
 
 class CommandLink(wiring.Component):
     """Parameters: ``n_odometers`` (1..16), ``clock_hz`` (0.5 MHz .. 250 MHz),
-    ``link_baud`` (this line's rate, reported by IDENTIFY), ``imu_baud`` (the IMU_BAUD
-    register's reset, one of ``host.protocol.IMU_BAUDS``), ``firmware_id`` (u32),
+    ``link_baud`` (this line's rate, reported by IDENTIFY), ``imu_bauds`` (the IMU
+    bauds of the build, default all of ``host.protocol.IMU_BAUDS``: the IMU_BAUD
+    register's choices, a WRITE_CONFIG of another baud is refused with OUT_OF_RANGE),
+    ``imu_baud`` (the IMU_BAUD register's reset, one of ``imu_bauds``), ``firmware_id``
+    (u32),
     the core's ``short_width``, ``filter_width``, ``timeout_width``, ``error_width`` and
     the writer's ``max_blocks`` (as the recorder's), ``tx_depth`` (the encoder buffer),
     ``read_timeout_us`` (1..1000000: a page read with no byte for this long has ended
@@ -118,7 +121,8 @@ class CommandLink(wiring.Component):
     """
 
     def __init__(self, n_odometers: int = 3, *, clock_hz: int = 50_000_000,
-                 link_baud: int = 921600, imu_baud: int = 460800, firmware_id: int = 0,
+                 link_baud: int = 921600, imu_baud: int = 460800,
+                 imu_bauds: tuple[int, ...] = proto.IMU_BAUDS, firmware_id: int = 0,
                  short_width: int = 20,
                  filter_width: int = 8, timeout_width: int = 24, error_width: int = 16,
                  max_blocks: int = 4096, tx_depth: int = 256,
@@ -130,7 +134,8 @@ class CommandLink(wiring.Component):
         self.read_timeout_us = check_int("read_timeout_us", read_timeout_us, 1, 1_000_000)
         self.regs = proto.register_map(n_odometers, short_width=short_width,
                                        filter_width=filter_width,
-                                       timeout_width=timeout_width, imu_baud=imu_baud)
+                                       timeout_width=timeout_width, imu_baud=imu_baud,
+                                       imu_bauds=imu_bauds)
         self.by_name = {r.name: r for r in self.regs}
         self.decoder = CobsDecoder(proto.MAX_REQUEST_BODY)
         self.receiver = FrameReceiver(proto.MAX_REQUEST_BODY)

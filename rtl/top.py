@@ -56,7 +56,7 @@ from odoscope.host.protocol import IMU_BAUDS
 
 from .command_link import CommandLink
 from .core_interface import MAX_ODOMETERS, check_int
-from .imu_receiver import ImuReceiver
+from .imu_receiver import ImuReceiver, check_imu_bauds
 from .recorder import Recorder
 from .uart_rx import UartRx, divisor_for
 from .uart_tx import UartTx
@@ -91,9 +91,9 @@ _NAND_OUT = {"ce_n": 1, "cle": 0, "ale": 0, "we_n": 1, "re_n": 1, "wp_n": 0, "io
 _SHARED = {"short_width": 20, "filter_width": 8, "timeout_width": 24, "error_width": 16,
            "max_blocks": 4096}
 _OWN = {"recorder": ("n_odometers", "clock_hz", "max_timing_mode"),
-        "imu": ("clock_hz", "baud"),
+        "imu": ("clock_hz", "baud", "bauds"),
         "link": ("n_odometers", "clock_hz", "firmware_id", "link_baud", "imu_baud",
-                 *_SHARED)}
+                 "imu_bauds", *_SHARED)}
 
 
 def _options(name: str, options: dict | None) -> dict:
@@ -112,9 +112,11 @@ class Top(wiring.Component):
     """The logger (module docstring). Parameters: ``n_odometers`` (1..16), ``clock_hz``
     (0.5 MHz .. 250 MHz), ``timing_mode`` (0..5), ``link_baud`` (a divisor of at least 4
     within 2 %: :func:`~odoscope.rtl.uart_rx.divisor_for`), ``imu_baud`` (one of
-    IMU_BAUDS), ``firmware_id`` (u32), ``autostart`` (bool), ``led_slot_cycles``
-    (1..2**32-1, default ``clock_hz // 16``), ``recorder``, ``imu``, ``link`` (dicts of
-    the parts' further keyword arguments; the top's own parameters are refused there).
+    IMU_BAUDS with a UART divisor at ``clock_hz``, as the factory baud 115200 must have:
+    :func:`~odoscope.rtl.imu_receiver.check_imu_bauds`), ``firmware_id`` (u32),
+    ``autostart`` (bool), ``led_slot_cycles`` (1..2**32-1, default ``clock_hz // 16``),
+    ``recorder``, ``imu``, ``link`` (dicts of the parts' further keyword arguments; the
+    top's own parameters are refused there).
 
     Ports: see :data:`PINS` (``odo_a``/``odo_b`` are ``n_odometers`` wide)."""
 
@@ -139,14 +141,18 @@ class Top(wiring.Component):
             "led_slot_cycles", clock_hz // LED_SLOTS if led_slot_cycles is None
             else led_slot_cycles, 1, 2**32 - 1)
         self.link_divisor = divisor_for(clock_hz, link_baud)
+        #: The IMU bauds of the build: those of IMU_BAUDS the clock reaches, the IMU_BAUD
+        #: register's choices (docs/top.md, "Options").
+        self.imu_bauds = check_imu_bauds(clock_hz, imu_baud)
         recorder_options = _options("recorder", recorder)
         imu_options = _options("imu", imu)
         self.recorder = Recorder(n_odometers, clock_hz=clock_hz, max_timing_mode=timing_mode,
                                  **recorder_options)
-        self.imu = ImuReceiver(clock_hz, baud=imu_baud, **imu_options)
+        self.imu = ImuReceiver(clock_hz, baud=imu_baud, bauds=self.imu_bauds, **imu_options)
         shared = {k: recorder_options.get(k, v) for k, v in _SHARED.items()}
         self.link = CommandLink(n_odometers, clock_hz=clock_hz, firmware_id=firmware_id,
-                                link_baud=link_baud, imu_baud=imu_baud, **shared,
+                                link_baud=link_baud, imu_baud=imu_baud,
+                                imu_bauds=self.imu_bauds, **shared,
                                 **_options("link", link))
         self.divisor_width = max(self.link_divisor.bit_length(), 3)
         n = n_odometers

@@ -107,7 +107,9 @@ class DeviceModel:
 
     ``n_odometers``, ``short_width``, ``filter_width``, ``timeout_width``: the core's
     parameters (they give the register map; ``imu_baud`` is the IMU_BAUD register's
-    reset). ``flash``: the chip (default: an erased
+    reset, ``imu_bauds`` its choices: the build's IMU bauds, default all of
+    ``IMU_BAUDS``; a WRITE_CONFIG of another baud is refused with OUT_OF_RANGE, as the
+    gateware does). ``flash``: the chip (default: an erased
     ``geometry`` chip with ``factory_bad_blocks``); a chip that already holds sessions is
     scanned as the gateware does, and the next session goes after its last written page.
     ``state``: STARTING gives a logger whose scan runs until :meth:`complete`, FAILED one
@@ -119,14 +121,16 @@ class DeviceModel:
                  geometry: NandGeometry = MT29F4G08ABADA,
                  factory_bad_blocks: Collection[int] = (), clock_hz: int = 50_000_000,
                  firmware_id: int = 0x0D05C0DE, link_baud: int = 921600,
-                 imu_baud: int = 460800, short_width: int = 20, filter_width: int = 8,
+                 imu_baud: int = 460800, imu_bauds: tuple[int, ...] = p.IMU_BAUDS,
+                 short_width: int = 20, filter_width: int = 8,
                  timeout_width: int = 24,
                  instant: bool = True, state: p.State = p.State.IDLE,
                  timing_mode: int = 0, manufacturer_id: int = 0x2C, device_id: int = 0xDC,
                  read_errors: Collection[int] = ()) -> None:
         self.registers = p.register_map(n_odometers, short_width=short_width,
                                         filter_width=filter_width,
-                                        timeout_width=timeout_width, imu_baud=imu_baud)
+                                        timeout_width=timeout_width, imu_baud=imu_baud,
+                                        imu_bauds=imu_bauds)
         self.values: dict[str, int] = p.config_defaults(self.registers)
         self.n_odometers = n_odometers
         self.flash = flash if flash is not None else FlashImage(geometry, factory_bad_blocks)

@@ -2,6 +2,7 @@
 trips, exact error messages, the frame splitter on damaged streams, the register map and
 its range checks, the session header ARM builds, and the generated docs."""
 
+import itertools
 import math
 import random
 import re
@@ -651,6 +652,15 @@ def test_register_map_parameters_are_checked():
         P.register_map(3, imu_baud=9600)
     for baud in P.IMU_BAUDS:
         assert {r.name: r for r in P.register_map(3, imu_baud=baud)}["IMU_BAUD"].reset == baud
+    bad = r"^imu_bauds must be distinct bauds of 115200, 230400, 460800, 921600, not "
+    for imu_bauds, text in [((), r"\(\)"), ((115200, 9600), r"\(115200, 9600\)"),
+                            ((460800, 460800), r"\(460800, 460800\)"), (7, "7"),
+                            ((True,), r"\(True,\)")]:
+        with pytest.raises(ValueError, match=bad + text + "$"):
+            P.register_map(3, imu_bauds=imu_bauds)
+    with pytest.raises(ValueError, match=r"^imu_baud must be one of 115200, 230400, "
+                       r"not 460800$"):
+        P.register_map(3, imu_bauds=(230400, 115200))
     with pytest.raises(ValueError, match=r"^register X: reset 0x0 fails its check$"):
         P.Register("X", 0, "uint", 1, 5, 0)
     with pytest.raises(ValueError, match=r"^register X: f32_rule None does not fit kind f32$"):
@@ -718,6 +728,36 @@ def test_pack_write_config_is_address_then_value_le():
     with pytest.raises(ValueError, match=r"^value must be an integer in 0\.\.4294967295, "
                        r"not 4294967296$"):
         P.pack_write_config([(0, 2**32)])
+
+
+def test_the_imu_baud_register_takes_the_builds_bauds():
+    """imu_bauds (any non-empty subset of IMU_BAUDS, in any order) are the IMU_BAUD
+    register's choices, lo and hi; check_write_config refuses the others OUT_OF_RANGE;
+    every other register is as in the default map."""
+    default = P.register_map(3)
+    assert P.register_map(3, imu_bauds=P.IMU_BAUDS) == default
+    for k in range(1, len(P.IMU_BAUDS) + 1):
+        for subset in itertools.combinations(P.IMU_BAUDS, k):
+            regs = P.register_map(3, imu_baud=subset[-1], imu_bauds=subset[::-1])
+            by = {r.name: r for r in regs}
+            baud = by["IMU_BAUD"]
+            assert (baud.choices, baud.lo, baud.hi, baud.reset) == (
+                subset, subset[0], subset[-1], subset[-1])
+            assert [r for r in regs if r.name != "IMU_BAUD"] == \
+                [r for r in default if r.name != "IMU_BAUD"]
+            for value in (*P.IMU_BAUDS, 0, 300000, subset[0] + 1):
+                args = P.pack_write_config([(0, 100), (baud.address, value)])
+                if value in subset:
+                    assert P.check_write_config(regs, args)[1] == (baud, value)
+                    continue
+                with pytest.raises(P.ProtocolError) as e:
+                    P.check_write_config(regs, args)
+                assert e.value.status is P.Status.OUT_OF_RANGE and e.value.data == b"\x01"
+    regs = P.register_map(3, imu_baud=230400, imu_bauds=(115200, 230400))
+    check_error(lambda: P.check_write_config(regs, P.pack_write_config([(4, 460800)])),
+                P.Status.OUT_OF_RANGE,
+                "pair 0: IMU_BAUD does not take 0x00070800 (one of 115200, 230400)",
+                data=b"\x00")
 
 
 def test_check_write_config_names_the_first_bad_pair():

@@ -695,4 +695,58 @@ def test_parameters_checked(refused):
             "read_timeout_us must be an integer in 1..1000000, not 0")
     refused(lambda: CommandLink(firmware_id=-1),
             "firmware_id must be an integer in 0..4294967295, not -1")
+    refused(lambda: CommandLink(imu_bauds=(115_200, 230_400)),
+            "imu_baud must be one of 115200, 230400, not 460800")
+    refused(lambda: CommandLink(imu_bauds=(115_200, 9600), imu_baud=115_200),
+            "imu_bauds must be distinct bauds of 115200, 230400, 460800, 921600, "
+            "not (115200, 9600)")
 
+
+
+def test_imu_baud_choices_of_a_slow_build_match_the_device_model(unused):
+    """The build at 921.6 kHz (Top's IMU bauds 115200 and 230400): WRITE_CONFIG of
+    IMU_BAUD = 460800 or 921600 is refused OUT_OF_RANGE by the generated range check and
+    changes nothing, 115200 is taken (a configure strobe, imu_control.baud follows); every
+    reply equals DeviceModel's with the same IMU bauds, byte for byte. A default build
+    takes 460800."""
+    from odoscope.rtl.top import Top
+    from odoscope.sim.device_model import DeviceModel
+
+    bauds = Top(3, clock_hz=921_600, link_baud=230_400, imu_baud=230_400).imu_bauds
+    assert bauds == (115_200, 230_400)
+    address = {r.name: r.address for r in p.register_map(3)}["IMU_BAUD"]
+    writes = [(1, 460_800, Status.OUT_OF_RANGE), (2, 921_600, Status.OUT_OF_RANGE),
+              (3, 115_200, Status.OK), (4, 460_800, Status.OUT_OF_RANGE),
+              (5, 230_400, Status.OK)]
+
+    def exchange(**kw):
+        w = World(**kw)
+        model = DeviceModel(3, clock_hz=CLOCK, link_baud=921600, firmware_id=FIRMWARE,
+                            **kw)
+        d = w.dut
+        log = []
+
+        async def body(ctx):
+            for tag, value, _ in writes:
+                frame = p.encode_request(Command.WRITE_CONFIG, tag,
+                                         p.pack_write_config([(address, value)]))
+                configure = w.strobes["configure"]
+                out = await w.send(ctx, frame)
+                await w.settle(ctx)
+                status = p.parse_reply(p.decode_frame(out[0][:-1])).status
+                log.append((status, w.strobes["configure"] - configure,
+                            ctx.get(d.imu_control.baud)))
+                assert out[0] == model.feed(frame), (tag, value)
+                read = p.encode_request(Command.READ_CONFIG, tag)
+                assert (await w.send(ctx, read))[0] == model.feed(read)
+
+        w.run(body)
+        return log
+
+    slow = exchange(imu_baud=230_400, imu_bauds=bauds)
+    assert slow == [(Status.OUT_OF_RANGE, 0, 230_400), (Status.OUT_OF_RANGE, 0, 230_400),
+                    (Status.OK, 1, 115_200), (Status.OUT_OF_RANGE, 0, 115_200),
+                    (Status.OK, 1, 230_400)]
+    full = exchange()
+    assert [s for s, _, _ in full] == [Status.OK] * 5
+    assert [b for _, _, b in full] == [v for _, v, _ in writes]

@@ -15,7 +15,7 @@ from amaranth.sim import Simulator
 from odoscope.host import xbus
 from odoscope.host.protocol import IMU_BAUDS
 from odoscope.host.xbus import Mid, Xdi
-from odoscope.rtl.imu_receiver import ImuReceiver
+from odoscope.rtl.imu_receiver import ImuReceiver, reachable_imu_bauds
 from odoscope.rtl.uart_rx import divisor_for
 
 CLOCK_HZ = 921_600 * 4  # divisors 4 (921600), 8 (460800), 16 (230400), 32 (115200)
@@ -316,5 +316,99 @@ def test_parameters_refused(refused):
             "the 115200 baud divisor 434 does not fit in divisor_width=8 bits")
     refused(lambda: ImuReceiver(CLOCK_HZ, baud=9600),
             "baud must be one of 115200, 230400, 460800, 921600, not 9600")
-    refused(lambda: ImuReceiver(921_600 * 2),
-            "921600 baud at 1843200 Hz needs a divisor of at least 4, not 2")
+    refused(lambda: ImuReceiver(921_600 * 2, baud=921_600),
+            "IMU baud 921600 has no UART divisor at 1843200 Hz (at least 4, within 2 %); "
+            "reachable: 115200, 230400, 460800")
+    refused(lambda: ImuReceiver(500_000, baud=115_200),
+            "the factory IMU baud 115200 has no UART divisor at 500000 Hz (at least 4, "
+            "within 2 %)")
+    refused(lambda: ImuReceiver(921_600, baud=230_400, bauds=(115_200, 9600)),
+            "bauds must be distinct bauds of 115200, 230400, 460800, 921600, "
+            "not (115200, 9600)")
+    refused(lambda: ImuReceiver(921_600, baud=230_400, bauds=()),
+            "bauds must be distinct bauds of 115200, 230400, 460800, 921600, not ()")
+    refused(lambda: ImuReceiver(921_600, baud=230_400, bauds=(115_200, 460_800, 230_400)),
+            "IMU baud 460800 has no UART divisor at 921600 Hz (at least 4, within 2 %); "
+            "reachable: 115200, 230400")
+    refused(lambda: ImuReceiver(CLOCK_HZ, baud=230_400, bauds=(230_400, 921_600)),
+            "bauds must hold the factory baud 115200 and the baud 230400, "
+            "not (230400, 921600)")
+    refused(lambda: ImuReceiver(CLOCK_HZ, baud=460_800, bauds=(115_200, 921_600)),
+            "bauds must hold the factory baud 115200 and the baud 460800, "
+            "not (115200, 921600)")
+
+
+def _reference_reachable(clock_hz: int) -> tuple[int, ...]:
+    """The rule of docs/imu.md, "UART", written out: a divisor round(clock / baud) of at
+    least 4 whose baud is within 2 %."""
+    out = []
+    for baud in IMU_BAUDS:
+        d = round(clock_hz / baud)
+        if d >= 4 and abs(clock_hz / d - baud) <= 0.02 * baud:
+            out.append(baud)
+    return tuple(out)
+
+
+def test_reachable_imu_bauds():
+    assert reachable_imu_bauds(50_000_000) == IMU_BAUDS
+    assert reachable_imu_bauds(921_600) == (115_200, 230_400)
+    assert reachable_imu_bauds(921_600 * 2) == (115_200, 230_400, 460_800)
+    assert reachable_imu_bauds(500_000) == ()
+    rng = random.Random(11)
+    clocks = [rng.randrange(400_000, 8_000_000) for _ in range(3000)]
+    clocks += [b * d + e for b in IMU_BAUDS for d in (3, 4, 5, 8) for e in (-1, 0, 1)]
+    for clock in clocks:
+        assert reachable_imu_bauds(clock) == _reference_reachable(clock), clock
+    assert ImuReceiver(50_000_000).bauds == IMU_BAUDS
+    slow = ImuReceiver(921_600, baud=230_400)
+    assert slow.bauds == (115_200, 230_400) and slow.divisors == {115_200: 8, 230_400: 4}
+    assert ImuReceiver(CLOCK_HZ, bauds=(460_800, 115_200)).bauds == (115_200, 460_800)
+
+
+def first_pulse(dut, baud: int) -> int:
+    """The length in clocks of the first low pulse on ``tx`` (GoToConfig's FA: start bit
+    and bit 0, two bit times) with ``control.baud`` = ``baud``: the sequence started at
+    reset, or (``configure_at_start=False``) by a ``configure`` strobe."""
+    sim = Simulator(dut)
+    sim.add_clock(1 / dut.clock_hz)
+    seen = []
+
+    async def bench(ctx):
+        ctx.set(dut.control.baud, baud)
+        if not dut.configurator.start_at_reset:
+            await ctx.tick().repeat(5)
+            ctx.set(dut.control.configure, 1)
+            await ctx.tick()
+            ctx.set(dut.control.configure, 0)
+        low = None
+        for cycle in range(2000):
+            await ctx.tick()
+            # the configurator's line is never the index of a baud the build lacks
+            assert IMU_BAUDS[ctx.get(dut.configurator.line)] in dut.bauds
+            level = ctx.get(dut.tx)
+            if low is None and not level:
+                low = cycle
+            elif low is not None and level:
+                seen.append(cycle - low)
+                return
+        raise AssertionError("nothing sent to the IMU")
+
+    sim.add_testbench(bench)
+    sim.run()
+    return seen[0]
+
+
+def test_only_the_builds_bauds_are_selected():
+    """At 921.6 kHz (bauds 115200 and 230400, divisors 8 and 4) a target of 460800 or
+    921600 on ``control.baud`` selects the ``baud`` parameter, as an unknown value does;
+    the build's bauds select themselves, at reset and when a configure strobe starts the
+    sequence."""
+    for at_start in (True, False):
+        for param, divisor in ((230_400, 4), (115_200, 8)):
+            for control in (0, 460_800, 921_600, 300_000):
+                dut = ImuReceiver(921_600, baud=param, configure_at_start=at_start)
+                assert first_pulse(dut, control) == 2 * divisor, (param, control)
+        for control, divisor in ((115_200, 8), (230_400, 4)):
+            dut = ImuReceiver(921_600, baud=230_400 if divisor == 8 else 115_200,
+                              configure_at_start=at_start)
+            assert first_pulse(dut, control) == 2 * divisor, control

@@ -42,6 +42,16 @@ def test_parameters_are_checked(refused):
             "1500000 baud at 10000000 Hz: divisor 7 is 4.76 % off (more than 2 %)")
     refused(lambda: Top(3, imu_baud=9600),
             "imu_baud must be one of 115200, 230400, 460800, 921600, not 9600")
+    refused(lambda: Top(3, clock_hz=921_600, link_baud=230_400),
+            "IMU baud 460800 has no UART divisor at 921600 Hz (at least 4, within 2 %); "
+            "reachable: 115200, 230400")
+    refused(lambda: Top(3, clock_hz=500_000, link_baud=125_000, imu_baud=115_200),
+            "the factory IMU baud 115200 has no UART divisor at 500000 Hz (at least 4, "
+            "within 2 %)")
+    refused(lambda: Top(3, imu={"bauds": (115200,)}),
+            "imu options must not set bauds: it is a parameter of the top")
+    refused(lambda: Top(3, link={"imu_bauds": (115200,)}),
+            "link options must not set imu_bauds: it is a parameter of the top")
     refused(lambda: Top(3, firmware_id=2**32),
             "firmware_id must be an integer in 0..4294967295, not 4294967296")
     refused(lambda: Top(3, autostart=1), "autostart must be True or False, not 1")
@@ -217,15 +227,38 @@ def test_autostart_arms_after_the_scan_with_the_reset_configuration(autostart):
     assert np.array_equal(page, build_header_page(header)), "session header page"
 
 
-@pytest.mark.parametrize("baud", p.IMU_BAUDS)
-def test_the_imu_is_first_addressed_at_the_imu_baud_option(baud):
+def test_the_imu_bauds_are_those_the_clock_reaches(unused):
+    """A slow clock (921.6 kHz, the full-system simulation's) builds with the IMU bauds
+    it reaches, 115200 and 230400: the IMU receiver's divisors and the IMU_BAUD
+    register's choices; a default build keeps all four and the register map of
+    host.protocol's defaults."""
+    slow = Top(3, clock_hz=921_600, link_baud=230_400, imu_baud=230_400)
+    assert slow.imu_bauds == (115_200, 230_400) and slow.link_divisor == 4
+    assert slow.imu.bauds == (115_200, 230_400)
+    assert slow.imu.divisors == {115_200: 8, 230_400: 4}
+    reg = slow.link.by_name["IMU_BAUD"]
+    assert (reg.choices, reg.lo, reg.hi, reg.reset) == ((115_200, 230_400), 115_200,
+                                                        230_400, 230_400)
+    assert [reg.check(b) for b in p.IMU_BAUDS] == [True, True, False, False]
+    default = Top(3)
+    assert default.imu_bauds == p.IMU_BAUDS and default.imu.bauds == p.IMU_BAUDS
+    assert default.link.regs == p.register_map(3)
+    assert default.link.by_name["IMU_BAUD"].choices == p.IMU_BAUDS
+    assert set(default.imu.divisors) == set(p.IMU_BAUDS)
+
+
+@pytest.mark.parametrize("clock_hz, baud", [*((CLOCK_HZ, b) for b in p.IMU_BAUDS),
+                                            (921_600, 230_400), (921_600, 115_200)])
+def test_the_imu_is_first_addressed_at_the_imu_baud_option(clock_hz, baud):
     """From power-up the configurator's first message (GoToConfig, FA FF 30 00 D1) goes
     out at the build's ``imu_baud``: FA's start bit and bit 0 make a low pulse of two
-    bit times on ``imu_tx``."""
-    top = Top(3, clock_hz=CLOCK_HZ, imu_baud=baud, link_baud=115200)
-    divisor = round(CLOCK_HZ / baud)
+    bit times on ``imu_tx`` (also at 921.6 kHz, whose IMU bauds are 115200 and
+    230400)."""
+    top = Top(3, clock_hz=clock_hz, imu_baud=baud, link_baud=115200 if clock_hz ==
+              CLOCK_HZ else 230_400)
+    divisor = round(clock_hz / baud)
     sim = Simulator(top)
-    sim.add_clock(PERIOD_NS * 1e-9)
+    sim.add_clock(1 / clock_hz)
     seen: dict[str, int] = {}
 
     async def bench(ctx):

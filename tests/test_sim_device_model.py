@@ -468,3 +468,23 @@ def test_the_reply_status_of_a_frame_of_200_to_400_bytes_is_decode_frames(frame,
     except p.ProtocolError as e:
         want = e.status
     assert status_of(DeviceModel(geometry=SMALL), frame, cut) is want
+
+
+def test_the_imu_baud_register_takes_only_the_builds_bauds():
+    """With the IMU bauds of a 921.6 kHz build (115200, 230400), WRITE_CONFIG of
+    IMU_BAUD = 460800 is refused OUT_OF_RANGE (pair index 0) and changes nothing; 115200
+    is taken. The default model takes every baud of IMU_BAUDS."""
+    m = DeviceModel(geometry=SMALL, imu_baud=230400, imu_bauds=(115200, 230400))
+    reg = next(r for r in m.registers if r.name == "IMU_BAUD")
+    assert (reg.choices, reg.lo, reg.hi, reg.reset) == ((115200, 230400), 115200, 230400,
+                                                        230400)
+    for value, status in [(460800, S.OUT_OF_RANGE), (921600, S.OUT_OF_RANGE),
+                          (115200, S.OK), (460800, S.OUT_OF_RANGE)]:
+        r = one(m, C.WRITE_CONFIG, 3, p.pack_write_config([(reg.address, value)]))
+        assert (r.status, r.data) == (status, b"\x00" if status else b""), value
+    assert m.values["IMU_BAUD"] == 115200
+    assert m.errors[S.OUT_OF_RANGE] == 3
+    full = DeviceModel(geometry=SMALL)
+    for value in p.IMU_BAUDS:
+        r = one(full, C.WRITE_CONFIG, 3, p.pack_write_config([(reg.address, value)]))
+        assert r.status is S.OK and full.values["IMU_BAUD"] == value
