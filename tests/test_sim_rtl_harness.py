@@ -458,8 +458,9 @@ def test_the_logger_starts_idle_and_identifies_as_the_reference(top_lib):
             model.feed(p.encode_request(p.Command.IDENTIFY, log.tag)))
         want = p.parse_reply(p.decode_frame(frame))
         assert got == want
-        # the chip was stepped at events only: far fewer steps than clocks
-        assert log.nand.steps < log.h.cycle / 4
+        # the chip was stepped at events only, not every clock (at 921.6 kHz the start-up
+        # changes a NAND pin about every second clock)
+        assert log.nand.steps < 0.6 * log.h.cycle
     finally:
         log.close()
 
