@@ -67,6 +67,8 @@ bench: $(STAMP) simulators
 	$(PY) bench/imu_cost.py
 	$(PY) bench/link_cost.py
 	$(PY) bench/link_bandwidth.py
+	$(PY) bench/system_speed.py
+	$(PY) bench/harness_flags.py
 
 clean:
 	rm -rf build sim_build .pytest_cache
