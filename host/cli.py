@@ -603,7 +603,7 @@ def _run(args: argparse.Namespace) -> int:
         print(f"\nwrote {out}/: " + ", ".join(sorted(p.name for p in result.files)))
     elif args.command == "demo":
         out: Path = args.output
-        img = out / "paper-10-laps.img"
+        img = out / f"paper-{args.laps}-laps.img"
         t0 = time.perf_counter()
         print(f"simulating the paper's test circuit: {args.laps} laps, 3 odometers, "
               "Sd 10 mm, slip preset 'paper'")
