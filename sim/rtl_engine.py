@@ -50,7 +50,7 @@ from .rtl_system import system_verilog
 from .streams import CountStream, ImuStream
 
 __all__ = ["CLOCK_HZ", "IMU_BAUD", "LINK_BAUD", "STEP_S", "EngineError", "RtlOptions",
-           "RtlResult", "SimSerial", "SystemBench", "run_rtl"]
+           "RtlResult", "SimSerial", "SystemBench", "run_rtl", "run_session"]
 
 #: The scaled clock of the simulated logger: every timing of the gateware follows it and
 #: the session header records it (timestamps are cycles of this clock).
@@ -110,7 +110,8 @@ class SystemBench:
 
     def __init__(self, lib: Path, n_odometers: int, chip: NandChip, mti: Mti30, *,
                  clock_hz: int = CLOCK_HZ, link_baud: int = LINK_BAUD) -> None:
-        self.h = RtlHarness(lib, clock_hz)
+        # lib: the harness library, or a harness object with its API (sim.rtl_cocotb)
+        self.h = RtlHarness(lib, clock_hz) if isinstance(lib, (str, Path)) else lib
         self.n = n_odometers
         self.clock_hz = clock_hz
         self.link_baud = link_baud
@@ -357,22 +358,38 @@ def _system_build(n: int, clock_hz: int, firmware_id: int, glitch_cycles: int
 
 def run_rtl(run: SimRun, options: RtlOptions | None = None, *,
             progress: Callable[[float], None] | None = None,
-            download: Path | None = None) -> RtlResult:
+            download: Path | None = None, simulator: str = "verilator") -> RtlResult:
     """Record ``run`` (made with ``clock_hz`` = the options' clock and a step of a whole
     number of cycles) with the gateware in Verilator. ``progress(fraction)`` is called
     now and then. ``download``: after the session, the host client
     (:class:`~odoscope.host.device.Device`) downloads the flash over the simulated command
     line to this file, as ``odoscope device download`` does. EngineError when the logger
-    does not start, configure, arm or stop."""
+    does not start, configure, arm or stop. ``simulator`` "icarus": the same session on
+    a cocotb simulation in Icarus Verilog (:mod:`odoscope.sim.rtl_cocotb`; "cocotb-
+    verilator": Verilator through cocotb)."""
     o = options or RtlOptions()
     h = run.header
     if h.clock_hz != o.clock_hz:
         raise EngineError(f"the run was simulated at {h.clock_hz} Hz, the logger runs at "
                           f"{o.clock_hz} Hz")
+    if simulator != "verilator":
+        from .rtl_cocotb import run_cocotb
+
+        return run_cocotb(run, o, simulator.removeprefix("cocotb-"), progress=progress,
+                          download=download)
+    t_wall = time.perf_counter()
+    lib, regs = _system_build(h.n_odometers, o.clock_hz, o.firmware_id, o.glitch_cycles)
+    return run_session(run, o, lib, regs, t_wall, progress=progress, download=download)
+
+
+def run_session(run: SimRun, o: RtlOptions, lib, regs: Sequence[p.Register],
+                t_wall: float, *, progress: Callable[[float], None] | None = None,
+                download: Path | None = None) -> RtlResult:
+    """:func:`run_rtl`'s session on ``lib`` (the harness library, or a harness object
+    with its API: sim.rtl_cocotb); ``wall_s`` from ``t_wall``."""
+    h = run.header
     n = h.n_odometers
     period = run.counts.period_cycles
-    t_wall = time.perf_counter()
-    lib, regs = _system_build(n, o.clock_hz, o.firmware_id, o.glitch_cycles)
     chip = NandChip(o.geometry, array=o.array, seed=o.seed,
                     bad_blocks=list(o.factory_bad_blocks),
                     fail_program=list(o.program_failures))
