@@ -6,7 +6,9 @@ header the logger reported, its records) and compares the records bit for bit wi
 golden model's (sim/golden.py) for the stimulus the RTL got:
 
 - a few seconds of the paper's test circuit on a small chip: equal records, the STATUS
-  counters, the header the logger wrote against the run's, the IMU moving;
+  counters, the header the logger wrote against the run's, the IMU moving; the host
+  client's download over the simulated command line is the chip's contents and
+  ``odoscope analyze`` of it gives the analysis of the golden image (the whole chain);
 - faults on the way (a factory bad block and a failed program in the session's blocks,
   damaged MTi-30 messages, encoder glitches shorter than the decoder's filter): still
   equal, and STATUS counts each fault;
@@ -24,11 +26,9 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from amaranth.hdl import Elaboratable
 
 from odoscope.host import reader
 from odoscope.host.format import NandGeometry, SessionHeader
-from odoscope.rtl.top import Top
 from odoscope.sim import hdl
 from odoscope.sim import rtl_engine as engine
 from odoscope.sim.mti30 import Faults
@@ -41,29 +41,8 @@ N = 3
 GEOMETRY = NandGeometry(2048, 64, 4, 64)
 
 
-def _mark_used(obj: object, seen: set[int]) -> None:
-    """Mark a probe-built component and its subcomponents used (no Amaranth warning)."""
-    if not isinstance(obj, Elaboratable) or id(obj) in seen:
-        return
-    seen.add(id(obj))
-    obj._MustUse__used = True
-    for value in vars(obj).values():
-        _mark_used(value, seen)
-
-
-def _clock_hz() -> int:
-    """The engine's clock once the gateware accepts it, else the slowest clock every IMU
-    baud allows (as tests/test_sim_rtl_harness.py)."""
-    try:
-        top = Top(N, clock_hz=engine.CLOCK_HZ, link_baud=engine.LINK_BAUD,
-                  imu_baud=engine.IMU_BAUD)
-    except ValueError:
-        return 3_686_400
-    _mark_used(top, set())
-    return engine.CLOCK_HZ
-
-
-CLOCK_HZ = _clock_hz()
+#: The engine's scaled clock (docs/system.md).
+CLOCK_HZ = engine.CLOCK_HZ
 
 
 def paper_run(seconds: float | None, seed: int = 1) -> SimRun:
@@ -128,14 +107,19 @@ def assert_header_matches(got: SessionHeader, run: SimRun) -> None:
 
 
 @pytest.fixture(scope="module")
-def clean():
-    """Three seconds of the paper's circuit, no faults."""
+def clean(tmp_path_factory):
+    """Three seconds of the paper's circuit, no faults; the host client downloads the
+    flash over the simulated command line afterwards (``download`` in the result)."""
     run = paper_run(3.0)
-    return run, run_engine(run)
+    hdl.require("verilator")
+    path = tmp_path_factory.mktemp("download") / "download.img"
+    result = engine.run_rtl(run, engine.RtlOptions(clock_hz=CLOCK_HZ, geometry=GEOMETRY),
+                            download=path)
+    return run, result, path
 
 
 def test_seconds_of_the_paper_circuit_equal_the_golden_model(clean, tmp_path):
-    run, result = clean
+    run, result, _ = clean
     header, records = decode(result, tmp_path)
     assert_records_equal(records, result.golden)
     assert len(records) > 50
@@ -158,13 +142,42 @@ def test_seconds_of_the_paper_circuit_equal_the_golden_model(clean, tmp_path):
     assert result.clocks > len(run.counts.counts) * run.counts.period_cycles
 
 
+def test_the_download_over_the_link_analyses_as_the_golden_image(clean, tmp_path):
+    """The whole chain: the image the host client downloaded over the simulated command
+    line is the chip's first rows, and ``odoscope analyze`` of it gives the samples,
+    distances, curvature and flags of an image written from the golden records."""
+    import json
+
+    from odoscope.host.cli import main
+    from odoscope.host.image import write_image
+
+    _, result, path = clean
+    data = path.read_bytes()
+    raw = result.chip.raw()
+    rows = len(data) // GEOMETRY.raw_page_size
+    assert len(data) % GEOMETRY.raw_page_size == 0 and rows >= result.status["append_row"]
+    assert data == raw[:len(data)]
+    write_image(tmp_path / "golden.img", result.header, result.golden)
+    reports = {}
+    for name, image in (("rtl", path), ("golden", tmp_path / "golden.img")):
+        out = tmp_path / f"{name}-out"
+        assert main(["analyze", str(image), "-o", str(out), "--no-truth",
+                     "--no-progress"]) == 0
+        reports[name] = (json.loads((out / "report.json").read_text()),
+                         (out / "samples.csv").read_text())
+    (rep, samples), (rep_gold, samples_gold) = reports["rtl"], reports["golden"]
+    assert samples == samples_gold and samples.count("\n") > 50
+    for key in ("header", "distance", "curvature", "flags"):
+        assert rep[key] == rep_gold[key], key
+
+
 def test_the_records_are_those_of_the_stimulus(clean, tmp_path):
     """The golden records come from the run's counts: a golden model fed other counts
     (one step later) differs, so the equality above is not one of two empty or
     stimulus-blind outputs."""
     from odoscope.sim import golden
 
-    run, result = clean
+    run, result, _ = clean
     _, records = decode(result, tmp_path)
     counts = run.counts.counts
     late = CountStream(np.concatenate([np.zeros((2, N), np.int32), counts[:-1]]),

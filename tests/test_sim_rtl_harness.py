@@ -25,7 +25,7 @@ from odoscope.host import protocol as p
 from odoscope.host.format import NandGeometry
 from odoscope.host.image import FlashImage, build_header_page
 from odoscope.host.onfi import READ_ID_00, ArrayTiming
-from odoscope.rtl.top import Top, top_verilog
+from odoscope.rtl.top import top_verilog
 from odoscope.sim import hdl
 from odoscope.sim.device_model import DeviceModel
 from odoscope.sim.mti30 import Mti30
@@ -47,17 +47,8 @@ FIRMWARE_ID = 0x0D05C0DE
 TIMING_MODE = 0
 
 
-def _clock_hz() -> int:
-    """The full-system clock (921600 Hz) once the gateware accepts it; until then the
-    slowest clock every IMU baud allows (divisor 4 at 921600 baud)."""
-    try:
-        Top(N, clock_hz=921_600, link_baud=LINK_BAUD, imu_baud=IMU_BAUD)
-    except ValueError:
-        return 3_686_400
-    return 921_600
-
-
-CLOCK_HZ = _clock_hz()
+#: The full-system simulation's scaled clock (docs/system.md).
+CLOCK_HZ = 921_600
 #: Small limits as tests/cocotb_top.py uses.
 OPTIONS = {"clock_hz": CLOCK_HZ, "link_baud": LINK_BAUD, "imu_baud": IMU_BAUD,
            "timing_mode": TIMING_MODE, "firmware_id": FIRMWARE_ID,
