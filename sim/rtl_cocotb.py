@@ -11,9 +11,9 @@ Verilator through cocotb): ``odoscope simulate --engine rtl-icarus``.
 step feeder, the fault strobes, the IMU beat log and any port by name. So
 :class:`~odoscope.sim.rtl_engine.SystemBench` and the engine's session
 (:func:`odoscope.sim.rtl_engine.run_rtl`) run on it unchanged: the engine is synchronous
-and runs in a thread started with :func:`cocotb.bridge`; the methods that advance the
+and runs in a thread started with :func:`cocotb.task.bridge`; the methods that advance the
 simulation (:meth:`CocotbHarness.run`, :meth:`CocotbHarness.reset`, reading a port that
-is not cached) are :func:`cocotb.resume` coroutines; everything the engine asks for
+is not cached) are :func:`cocotb.task.resume` coroutines; everything the engine asks for
 between two of them (the NAND outputs, ``armed``, the cycle, the bytes, the beats) is a
 snapshot taken when the simulation last stopped, and everything it sets (the NAND
 inputs, UART sends, baud changes, steps, strobes) is applied when the simulation next
@@ -133,7 +133,7 @@ class CocotbHarness:
     :func:`~odoscope.sim.rtl_harness.parse_ports`) at ``clock_hz``, with the API of
     :class:`~odoscope.sim.rtl_harness.RtlHarness`. Made and started in the simulator's
     context (``await harness.start()`` at time 0, before anything else drives the top);
-    used from a :func:`cocotb.bridge` thread."""
+    used from a :func:`cocotb.task.bridge` thread."""
 
     def __init__(self, dut: Any, clock_hz: float, ports: list[Port]) -> None:
         if not clock_hz > 0:
@@ -635,6 +635,12 @@ async def rtl_engine_session(dut) -> None:
                             time.perf_counter(), progress=progress, download=job["download"])
         except EngineError as e:
             return {"error": str(e)}
+        except Exception as e:  # a model's error (say a NAND timing violation): raised again
+            try:
+                pickle.dumps(e)
+            except Exception:
+                return {"error": f"{type(e).__name__}: {e}"}
+            return {"exception": e}
         return {"raw": result.chip.raw(), "header": result.header, "golden": result.golden,
                 "status": result.status, "clocks": result.clocks, "imu": result.imu}
 
@@ -691,6 +697,8 @@ def run_cocotb(run, options, simulator: str = "icarus", *,
         out = pickle.loads(out_path.read_bytes())
     if "error" in out:
         raise EngineError(out["error"])
+    if "exception" in out:
+        raise out["exception"]
     chip = NandChip(o.geometry, array=o.array, seed=o.seed,
                     bad_blocks=list(o.factory_bad_blocks),
                     fail_program=list(o.program_failures))
