@@ -642,7 +642,8 @@ async def rtl_engine_session(dut) -> None:
                 return {"error": f"{type(e).__name__}: {e}"}
             return {"exception": e}
         return {"raw": result.chip.raw(), "header": result.header, "golden": result.golden,
-                "status": result.status, "clocks": result.clocks, "imu": result.imu}
+                "status": result.status, "clocks": result.clocks, "imu": result.imu,
+                "imu_valid": result.imu_valid}
 
     out = await bridge(body)()
     Path(job["out"]).write_bytes(pickle.dumps(out))
@@ -706,7 +707,7 @@ def run_cocotb(run, options, simulator: str = "icarus", *,
     if progress is not None:
         progress(1.0)
     return RtlResult(chip, out["header"], out["golden"], out["status"], out["clocks"],
-                     time.perf_counter() - t_wall, out["imu"])
+                     time.perf_counter() - t_wall, out["imu"], out["imu_valid"])
 
 
 def _poll_progress(path: Path, progress: Callable[[float], None], done: threading.Event

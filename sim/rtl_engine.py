@@ -72,6 +72,9 @@ class RtlOptions:
     """Options of one RTL run. ``geometry``, ``factory_bad_blocks``,
     ``program_failures`` (pages whose PROGRAM reports FAIL, sim.nand), ``array`` (the chip's
     busy times): the NAND chip; ``imu_faults``: the MTi-30 emulator's faults;
+    ``imu_bursts``: (start, end) windows in seconds of the run in which ``imu_faults``
+    apply (empty: all the time), the MTi-30 sending clean messages outside them (its
+    output is produced 20 ms ahead, so a window acts about 20 ms late);
     ``glitches``: (odometer, step) pairs: a glitch (``glitch_cycles`` long, shorter than
     the decoder's filter) in the middle of that step of the run; ``seed``: the chip's
     and the emulator's random choices."""
@@ -82,6 +85,7 @@ class RtlOptions:
     program_failures: Sequence[int] = ()
     array: ArrayTiming = field(default_factory=ArrayTiming)
     imu_faults: Faults | None = None
+    imu_bursts: Sequence[tuple[float, float]] = ()
     glitches: Sequence[tuple[int, int]] = ()
     glitch_cycles: int = 2
     seed: int = 1
@@ -101,6 +105,9 @@ class RtlResult:
     clocks: int
     wall_s: float
     imu: ImuStream
+    #: The MTi-30 emulator's MTData2 messages that went on the line intact (its valid
+    #: ones): every IMU packet the core took must be one of them.
+    imu_valid: list = field(default_factory=list)
 
 
 class SystemBench:
@@ -394,7 +401,9 @@ def run_session(run: SimRun, o: RtlOptions, lib, regs: Sequence[p.Register],
                     bad_blocks=list(o.factory_bad_blocks),
                     fail_program=list(o.program_failures))
     t0 = [0.0]
-    mti = Mti30(attitude=_attitude(run, t0), faults=o.imu_faults or Faults(seed=o.seed))
+    faults = o.imu_faults or Faults(seed=o.seed)
+    clean = Faults(seed=faults.seed)  # the same random draws, no fault
+    mti = Mti30(attitude=_attitude(run, t0), faults=clean if o.imu_bursts else faults)
     with SystemBench(lib, n, chip, mti, clock_hz=o.clock_hz) as bench:
         bench.wait_status(lambda st: st["state"] != p.State.STARTING, "the flash scan", 5.0)
         values = registers_for(h, regs, o.clock_hz)
@@ -419,8 +428,14 @@ def run_session(run: SimRun, o: RtlOptions, lib, regs: Sequence[p.Register],
             bench.h.strobe("glitch", odometer, take + step * period + period // 2)
         end = take + (len(counts) + 1) * period + lat + 8
         chunk = max(period, o.clock_hz // 2)
+        edges = sorted({take + round(t * o.clock_hz) for burst in o.imu_bursts for t in burst})
         while bench.h.cycle < end:
-            bench.run_to(min(end, bench.h.cycle + chunk))
+            stop = min([end, bench.h.cycle + chunk, *(c for c in edges if c > bench.h.cycle)])
+            bench.run_to(stop)
+            if o.imu_bursts:  # the MTi's faults follow the burst windows of the run
+                now_s = (bench.h.cycle - take) / o.clock_hz
+                inside = any(lo <= now_s < hi for lo, hi in o.imu_bursts)
+                mti.faults = faults if inside else clean
             if progress is not None:
                 progress(min(1.0, (bench.h.cycle - take) / max(end - take, 1)))
         if bench.h.steps_left():
@@ -442,4 +457,7 @@ def run_session(run: SimRun, o: RtlOptions, lib, regs: Sequence[p.Register],
     stream = CountStream(np.concatenate([np.zeros((1, n), np.int32), run.counts.counts]),
                          period)
     want = golden.run(header, stream, imu, imu_timeout_cycles=values["IMU_TIMEOUT"])
-    return RtlResult(chip, header, want, status, clocks, time.perf_counter() - t_wall, imu)
+    valid = [(e.t_end, e.sample) for e in mti.log
+             if e.kind == "data" and e.valid and e.sample is not None]
+    return RtlResult(chip, header, want, status, clocks, time.perf_counter() - t_wall, imu,
+                     valid)

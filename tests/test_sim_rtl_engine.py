@@ -12,7 +12,8 @@ golden model's (sim/golden.py) for the stimulus the RTL got:
 - faults on the way (a factory bad block and a failed program in the session's blocks,
   damaged MTi-30 messages, encoder glitches shorter than the decoder's filter): still
   equal, and STATUS counts each fault;
-- a full lap (slow);
+- a full lap (slow) with every fault at once: slip, a factory bad block, a failed
+  program, bursts of damaged IMU messages, encoder glitches;
 - the engine's refusal of a run simulated at another clock.
 
 Ref: docs/harness.md (the harness, its time base), docs/encoder_emulator.md (the step
@@ -88,6 +89,21 @@ def assert_records_equal(got: np.ndarray, want: np.ndarray) -> None:
         pytest.fail(f"{len(diff)} of {n} records differ (and {len(got)} vs {len(want)} "
                     f"records); first at {k}:\n  rtl    {got[k]}\n  golden {want[k]}")
     pytest.fail(f"{len(got)} records decoded, the golden model has {len(want)}")
+
+
+def assert_imu_packets_are_the_valid_messages(result: engine.RtlResult) -> None:
+    """The IMU packets the core took are the MTi-30's intact messages, in order, none
+    skipped: a damaged message never reached a record and no good one was lost."""
+    imu = result.imu
+    got = list(zip(imu.counter.tolist(), imu.roll.view(np.uint32).tolist(),
+                   imu.pitch.view(np.uint32).tolist(), imu.yaw.view(np.uint32).tolist(),
+                   strict=True))
+    sent = [(s.packet_counter, s.roll_bits, s.pitch_bits, s.yaw_bits)
+            for _, s in result.imu_valid]
+    assert got, "no IMU packet reached the core"
+    assert got[0] in sent, f"the first packet {got[0]} is not an intact message"
+    first = sent.index(got[0])
+    assert got == sent[first:first + len(got)], "the packets are not the intact messages"
 
 
 def assert_header_matches(got: SessionHeader, run: SimRun) -> None:
@@ -278,6 +294,7 @@ def test_faults_lose_and_alter_no_record(fault, tmp_path):
     for name, value in counters.items():
         assert st[name] == value, (name, st)
     assert result.chip.stats.program_failures == st["program_failures"]
+    assert_imu_packets_are_the_valid_messages(result)
     if fault == "imu":
         assert st["imu_bad_checksum"] > 0 and st["imu_truncated"] > 0, st
         assert len(np.unique(records["imu_yaw"])) > 10  # the IMU still reached the records
@@ -289,16 +306,30 @@ def test_faults_lose_and_alter_no_record(fault, tmp_path):
 
 
 @pytest.mark.slow
-def test_a_lap_of_the_paper_circuit_equals_the_golden_model(tmp_path):
+def test_a_lap_with_every_fault_loses_and_alters_no_record(tmp_path):
+    """A full lap of the paper's circuit with the slip preset ``paper``, a factory bad
+    block and a failed program in the session's blocks, three bursts of damaged MTi-30
+    messages and encoder glitches along the way: every record equal to the golden
+    model's, and STATUS counts the faults."""
     run = paper_run(None)
-    result = run_engine(run)
+    glitches = [(k % N, 200 + 800 * k) for k in range(20)]
+    result = run_engine(run, factory_bad_blocks=[6], program_failures=[41],
+                        imu_faults=Faults(seed=5, bad_checksum_rate=0.2, truncate_rate=0.1,
+                                          corrupt_rate=0.01),
+                        imu_bursts=[(5.0, 7.0), (20.0, 21.5), (38.0, 40.0)],
+                        glitches=glitches, glitch_cycles=2)
     _, records = decode(result, tmp_path)
     assert_records_equal(records, result.golden)
-    assert result.status["records"] == len(result.golden)
-    assert result.status["overflows"] == 0
-    assert len(records) > 1000
-    print(f"lap: {len(records)} records, {result.clocks} clocks, {result.wall_s:.1f} s wall "
-          f"({result.clocks / result.wall_s:,.0f} clocks/s)")
+    st = result.status
+    assert len(records) > 2000 and st["records"] == st["samples"] == len(records)
+    assert st["overflows"] == st["lost_records"] == st["qep_errors"] == 0
+    assert st["bad_blocks"] == 2 and st["program_failures"] == 1, st
+    assert st["imu_bad_checksum"] > 0 and st["imu_truncated"] > 0, st
+    assert_imu_packets_are_the_valid_messages(result)
+    # the bursts are bursts: outside them the IMU packets came through (one per step)
+    assert len(result.imu.cycle) > 0.8 * len(run.counts.counts)
+    print(f"lap with faults: {len(records)} records, {result.clocks} clocks, "
+          f"{result.wall_s:.1f} s wall")
 
 
 def test_a_run_at_another_clock_is_refused():
