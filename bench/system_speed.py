@@ -6,6 +6,8 @@ Windows of the paper's test circuit (3 odometers, slip preset ``paper``, Sd 10 m
 - the model engine (the golden model, vectorised numpy) on the Verilator window;
 - the RTL engine on Verilator (sim/rtl_engine.py: the gateware in the C++ harness, the
   NAND chip model and the MTi-30 emulator in Python);
+- the same engine through cocotb on Verilator (sim/rtl_cocotb.py: a GPI clock, the UART,
+  NAND and step models as cocotb tasks): what the C++ harness buys;
 - the RTL engine on Icarus (sim/rtl_cocotb.py, through cocotb), when Icarus is there.
 
 Each RTL engine runs a short and a long window from the same point of the lap; the speed
@@ -69,6 +71,8 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seconds", type=float, default=8.0,
                     help="PIG seconds of the Verilator engine's long window")
+    ap.add_argument("--cocotb-seconds", type=float, default=2.5,
+                    help="PIG seconds of the cocotb-on-Verilator engine's long window")
     ap.add_argument("--icarus-seconds", type=float, default=0.56,
                     help="PIG seconds of the Icarus engine's long window")
     args = ap.parse_args()
@@ -79,13 +83,15 @@ def main() -> None:
     golden.run(run.header, run.counts, run.imu)
     model = metres / (time.perf_counter() - t0)
     verilator = at_speed("verilator", 1.0, 0.5, args.seconds, options)
+    # the same engine through cocotb on Verilator: what the C++ harness buys
+    cocotb_verilator = at_speed("cocotb-verilator", 1.0, 0.5, args.cocotb_seconds, options)
     icarus = (at_speed("icarus", 1.0, 0.06, args.icarus_seconds, options)
               if "icarus" in available_simulators() else None)
     idle = bench_idle(clocks=2 * 10**6, repeats=2)
     out = {
         "date": datetime.now(UTC).strftime("%Y-%m-%d"), "machine": platform.machine(),
         "cores": os.cpu_count(), "model_m_per_s": round(model, 1),
-        "verilator": verilator, "icarus": icarus,
+        "verilator": verilator, "cocotb_verilator": cocotb_verilator, "icarus": icarus,
         "verilator_vs_real_time": round(verilator["m_per_s"] / 0.5, 3),
         "harness_idle_clocks_per_s": round(idle["harness"]),
         "bare_idle_clocks_per_s": round(idle["bare"]),
@@ -98,6 +104,8 @@ def main() -> None:
     print(f"  rtl engine, Verilator {verilator['m_per_s']:>10.4f}  "
           f"({out['verilator_vs_real_time']:.2f}x real time at 0.5 m/s, "
           f"{verilator['clocks_per_s']:,.0f} clocks/s of the {rtl_engine.CLOCK_HZ} Hz clock)")
+    print(f"  rtl engine, cocotb on Verilator {cocotb_verilator['m_per_s']:>10.4f}  "
+          f"({cocotb_verilator['clocks_per_s']:,.0f} clocks/s)")
     if icarus is not None:
         print(f"  rtl engine, Icarus    {icarus['m_per_s']:>10.4f}  "
               f"({icarus['clocks_per_s']:,.0f} clocks/s)")
