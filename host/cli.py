@@ -619,8 +619,8 @@ def _run(args: argparse.Namespace) -> int:
         print(demo_table(result, truth))
         print(f"\nplots and tables in {out}/ ({time.perf_counter() - t0:.1f} s)")
         if args.engine == "model":
-            print("the same through the gateware (Verilator, about real time): "
-                  "make demo ENGINE=rtl LAPS=1")
+            print("the same through the gateware in Verilator (one lap, 1 to 2 minutes): "
+                  "make demo ENGINE=rtl")
     return 0
 
 
