@@ -78,6 +78,8 @@ from .rtl_harness import (
     Port,
     RtlHarness,
     RxByte,
+    checked_steps,
+    need_feature,
     parse_ports,
 )
 from .uart_bus import UartSink, UartSource, step_seconds
@@ -442,22 +444,13 @@ class CocotbHarness:
     # encoders
 
     def _need(self, feature: str, what: str) -> None:
-        if feature not in self.features:
-            raise HarnessError(f"{what} needs a top with "
-                               f"{'steps_*' if feature == 'steps' else feature} ports")
+        need_feature(self.features, feature, what)
 
     def load_steps(self, counts: np.ndarray, period: int, first_cycle: int) -> None:
         """As :meth:`RtlHarness.load_steps`."""
         self._need("steps", "load_steps")
-        counts = np.asarray(counts)
-        if counts.ndim != 2 or counts.shape[1] != self.n_odometers:
-            raise HarnessError(f"counts must be k x {self.n_odometers}, not "
-                               f"{'x'.join(map(str, counts.shape))}")
-        if counts.size and (counts.min() < -32768 or counts.max() > 32767):
-            raise HarnessError("counts must fit in int16")
-        if not 0 <= int(period) < 2**24:
-            raise HarnessError(f"period must be in 0..{2**24 - 1}, not {period}")
-        block = _Block(np.array(counts, np.int16), int(period), int(first_cycle))
+        block = _Block(checked_steps(counts, period, self.n_odometers).copy(), int(period),
+                       int(first_cycle))
 
         def apply() -> None:
             self._loading -= len(block.counts)

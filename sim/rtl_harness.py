@@ -56,6 +56,8 @@ __all__ = [
     "RtlHarness",
     "RxByte",
     "build_harness",
+    "checked_steps",
+    "need_feature",
     "parse_ports",
     "run_with_nand",
 ]
@@ -390,9 +392,7 @@ class RtlHarness:
     # ------------------------------------------------------------------ encoders
 
     def _need(self, feature: str, what: str) -> None:
-        if feature not in self.features:
-            raise HarnessError(f"{what} needs a top with "
-                               f"{'steps_*' if feature == 'steps' else feature} ports")
+        need_feature(self.features, feature, what)
 
     def load_steps(self, counts: np.ndarray, period: int, first_cycle: int) -> None:
         """Queue ``counts`` (k x n_odometers, int16: one step per row) for the encoder
@@ -400,15 +400,7 @@ class RtlHarness:
         with steps_period = ``period`` and steps_valid high from ``first_cycle`` (and
         after the steps queued before), the next row after each handshake."""
         self._need("steps", "load_steps")
-        counts = np.asarray(counts)
-        if counts.ndim != 2 or counts.shape[1] != self.n_odometers:
-            raise HarnessError(f"counts must be k x {self.n_odometers}, not "
-                               f"{'x'.join(map(str, counts.shape))}")
-        if counts.size and (counts.min() < -32768 or counts.max() > 32767):
-            raise HarnessError("counts must fit in int16")
-        if not 0 <= int(period) < 2**24:
-            raise HarnessError(f"period must be in 0..{2**24 - 1}, not {period}")
-        data = np.ascontiguousarray(counts, np.int16)
+        data = checked_steps(counts, period, self.n_odometers)
         self.lib.h_load_steps(self._h, data.ctypes.data, len(data), int(period),
                               int(first_cycle))
 
@@ -482,6 +474,27 @@ class RtlHarness:
         words = (ctypes.c_uint32 * n)(*[(int(value) >> (32 * k)) & 0xFFFFFFFF
                                         for k in range(n)])
         self.lib.h_set(self._h, i, words)
+
+
+def need_feature(features: set[str], feature: str, what: str) -> None:
+    """HarnessError unless the top has the ports of ``feature`` (for ``what``)."""
+    if feature not in features:
+        raise HarnessError(f"{what} needs a top with "
+                           f"{'steps_*' if feature == 'steps' else feature} ports")
+
+
+def checked_steps(counts: np.ndarray, period: int, n_odometers: int) -> np.ndarray:
+    """``counts`` as a contiguous k x n_odometers int16 array for the step feeder;
+    HarnessError for another shape, a count outside int16 or a period outside 24 bits."""
+    counts = np.asarray(counts)
+    if counts.ndim != 2 or counts.shape[1] != n_odometers:
+        raise HarnessError(f"counts must be k x {n_odometers}, not "
+                           f"{'x'.join(map(str, counts.shape))}")
+    if counts.size and (counts.min() < -32768 or counts.max() > 32767):
+        raise HarnessError("counts must fit in int16")
+    if not 0 <= int(period) < 2**24:
+        raise HarnessError(f"period must be in 0..{2**24 - 1}, not {period}")
+    return np.ascontiguousarray(counts, np.int16)
 
 
 class NandAtPins:
