@@ -21,7 +21,7 @@ Flat Verilog ports (docs/system.md): ``clk``, ``rst``, the top's ``imu_*``, ``ua
 from __future__ import annotations
 
 from amaranth.back import verilog
-from amaranth.hdl import Module
+from amaranth.hdl import ClockDomain, Module, ResetInserter, Signal
 from amaranth.lib import wiring
 from amaranth.lib.wiring import In, Out
 
@@ -53,7 +53,7 @@ class SystemUnderTest(wiring.Component):
                              f"{glitch_cycles!r}")
         self.glitch_cycles = glitch_cycles
         n = n_odometers
-        members = {}
+        members = {"clk": In(1), "rst": In(1, init=1)}
         for name, member in self.top.signature.members.items():
             if name not in ("odo_a", "odo_b"):
                 members[name] = member.flow(member.shape, init=member.init)
@@ -68,8 +68,18 @@ class SystemUnderTest(wiring.Component):
 
     def elaborate(self, platform) -> Module:
         m = Module()
-        m.submodules.top = top = self.top
-        m.submodules.encoders = emu = self.emulator
+        # The clock domain is the wrapper's own, without a reset input: ``rst`` is taken
+        # through a register (one clock later) and given to the parts as a synchronous
+        # reset. So no combinational logic depends on a top-level input but the pins'
+        # own: a Verilated model evaluates its input logic at every eval, and with the
+        # reset an input that was the whole next-state logic of the design.
+        m.domains.sync = domain = ClockDomain("sync", reset_less=True)
+        rst = Signal(init=1)
+        m.d.comb += domain.clk.eq(self.clk)
+        m.d.sync += rst.eq(self.rst)
+        top, emu = self.top, self.emulator
+        m.submodules.top = ResetInserter(rst)(top)
+        m.submodules.encoders = ResetInserter(rst)(emu)
         for name in self.signature.members:
             if name in PINS:
                 if PINS[name][0] == "input":
