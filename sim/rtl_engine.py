@@ -29,6 +29,7 @@ request is fixed (no wall-clock waits), the MTi-30 emulator is seeded.
 from __future__ import annotations
 
 import functools
+import gc
 import math
 import time
 from collections.abc import Callable, Sequence
@@ -386,7 +387,15 @@ def run_rtl(run: SimRun, options: RtlOptions | None = None, *,
                           download=download)
     t_wall = time.perf_counter()
     lib, regs = _system_build(h.n_odometers, o.clock_hz, o.firmware_id, o.glitch_cycles)
-    return run_session(run, o, lib, regs, t_wall, progress=progress, download=download)
+    # the event loop allocates only short-lived objects: without the cyclic garbage
+    # collector's passes it runs faster (they were 6 % of a run's time)
+    enabled = gc.isenabled()
+    gc.disable()
+    try:
+        return run_session(run, o, lib, regs, t_wall, progress=progress, download=download)
+    finally:
+        if enabled:
+            gc.enable()
 
 
 def run_session(run: SimRun, o: RtlOptions, lib, regs: Sequence[p.Register],
