@@ -69,6 +69,7 @@ bench: $(STAMP) simulators
 	$(PY) bench/link_bandwidth.py
 	$(PY) bench/system_speed.py
 	$(PY) bench/harness_flags.py
+	$(PY) bench/wrapper_reset.py
 
 clean:
 	rm -rf build sim_build .pytest_cache

@@ -40,10 +40,17 @@ PERIOD_WIDTH = 24
 class SystemUnderTest(wiring.Component):
     """``Top(n_odometers, **top_options)`` with an encoder emulator on its encoder pins.
     ``glitch_cycles`` (1..15): the length of every injected glitch (a glitch shorter
-    than the decoder's filter is rejected by it: no count, no error)."""
+    than the decoder's filter is rejected by it: no count, no error).
+    ``registered_reset`` (default True): ``rst`` reaches the parts through a register
+    (see :meth:`elaborate`); False: the parts' domain is the usual one with ``rst`` as
+    its reset input (for the benchmark that measures the difference)."""
 
     def __init__(self, n_odometers: int = 3, *, glitch_cycles: int = 2,
-                 **top_options) -> None:
+                 registered_reset: bool = True, **top_options) -> None:
+        if not isinstance(registered_reset, bool):
+            raise ValueError(f"registered_reset must be True or False, not "
+                             f"{registered_reset!r}")
+        self.registered_reset = registered_reset
         self.top = Top(n_odometers, **top_options)
         self.emulator = EncoderEmulator(n_odometers, count_width=COUNT_WIDTH,
                                         period_width=PERIOD_WIDTH, glitch_width=4)
@@ -53,7 +60,7 @@ class SystemUnderTest(wiring.Component):
                              f"{glitch_cycles!r}")
         self.glitch_cycles = glitch_cycles
         n = n_odometers
-        members = {"clk": In(1), "rst": In(1, init=1)}
+        members = {"clk": In(1), "rst": In(1, init=1)} if registered_reset else {}
         for name, member in self.top.signature.members.items():
             if name not in ("odo_a", "odo_b"):
                 members[name] = member.flow(member.shape, init=member.init)
@@ -73,13 +80,17 @@ class SystemUnderTest(wiring.Component):
         # reset. So no combinational logic depends on a top-level input but the pins'
         # own: a Verilated model evaluates its input logic at every eval, and with the
         # reset an input that was the whole next-state logic of the design.
-        m.domains.sync = domain = ClockDomain("sync", reset_less=True)
-        rst = Signal(init=1)
-        m.d.comb += domain.clk.eq(self.clk)
-        m.d.sync += rst.eq(self.rst)
         top, emu = self.top, self.emulator
-        m.submodules.top = ResetInserter(rst)(top)
-        m.submodules.encoders = ResetInserter(rst)(emu)
+        if self.registered_reset:
+            m.domains.sync = domain = ClockDomain("sync", reset_less=True)
+            rst = Signal(init=1)
+            m.d.comb += domain.clk.eq(self.clk)
+            m.d.sync += rst.eq(self.rst)
+            m.submodules.top = ResetInserter(rst)(top)
+            m.submodules.encoders = ResetInserter(rst)(emu)
+        else:
+            m.submodules.top = top
+            m.submodules.encoders = emu
         for name in self.signature.members:
             if name in PINS:
                 if PINS[name][0] == "input":
