@@ -111,6 +111,10 @@ class RtlResult:
     imu_valid: list = field(default_factory=list)
 
 
+_ARMED, _UART_LINK, _UART_IMU = (int(EventFlag.ARMED), int(EventFlag.UART_LINK),
+                                 int(EventFlag.UART_IMU))
+
+
 class SystemBench:
     """``odoscope_system`` in the harness with ``chip`` at its NAND pins, ``mti`` on its
     IMU line (fed the logger's bytes, its emissions played at their times) and the host's
@@ -134,8 +138,10 @@ class SystemBench:
         self.arm_cycle: int | None = None
         self._serial_rx: bytearray | None = None  # the link's bytes, while serial() is used
         self.lookahead_s = 0.0  # how far ahead the MTi's output is produced
+        self._imu_rx_baud: float | None = None
+        self._mti_next: float | None = None
         mti.power_on(self.h.t_s)
-        self._play()
+        self._mti_changed()
 
     def close(self) -> None:
         self.h.close()
@@ -148,36 +154,49 @@ class SystemBench:
 
     # ------------------------------------------------------------------ events
 
-    def _play(self) -> None:
+    def _mti_changed(self) -> None:
+        """After the emulator was powered, fed or advanced: play what it sent, follow its
+        baud, note its next own event (its state changes only then)."""
         for e in self.mti.pop_emissions():
             if e.wire:
                 self.h.send("imu", e.wire, e.t_start, e.baud)
-        self.h.set_rx_baud("imu", self.mti.line_baud)
+        baud = self.mti.line_baud
+        if baud != self._imu_rx_baud:
+            self.h.set_rx_baud("imu", baud)
+            self._imu_rx_baud = baud
+        self._mti_next = self.mti.next_event()
 
     def _deadline(self) -> int | None:
-        nxt = self.mti.next_event()
+        nxt = self._mti_next
         if nxt is None:
             return None
         return max(self.h.cycle + 1, math.ceil((nxt - self.lookahead_s) * self.clock_hz))
 
     def _on_event(self, e) -> bool:
-        if e.flags & EventFlag.ARMED and self.arm_cycle is None and self.h.get("armed"):
+        flags = int(e.flags)
+        if flags & _ARMED and self.arm_cycle is None and self.h.get("armed"):
             self.arm_cycle = e.cycle
-        if e.flags & EventFlag.UART_LINK:
+        if flags & _UART_LINK:
             got = bytes(b.value for b in self.h.take_bytes("link") if not b.framing_error)
             if self._serial_rx is not None:
                 self._serial_rx += got
                 return True
             self.frames += self.splitter.feed(got)
-        if e.flags & EventFlag.UART_IMU:
+        touched = False
+        if flags & _UART_IMU:
             for b in self.h.take_bytes("imu"):
                 if not b.framing_error:
                     self.mti.feed(bytes([b.value]), max(b.t_s, self.mti.now))
-        nxt = self.mti.next_event()
-        if nxt is not None and nxt <= self.h.t_s + self.lookahead_s:
-            self.mti.advance(self.h.t_s + self.lookahead_s)
-        self._play()
-        return bool(self.frames) or (e.flags & EventFlag.ARMED) != 0
+                    touched = True
+            if touched:
+                self._mti_next = self.mti.next_event()
+        ahead = e.cycle / self.clock_hz + self.lookahead_s
+        if self._mti_next is not None and self._mti_next <= ahead:
+            self.mti.advance(ahead)
+            touched = True
+        if touched:
+            self._mti_changed()
+        return bool(self.frames) or (flags & _ARMED) != 0
 
     def run_to(self, cycle: int, stop: Callable[[], bool] | None = None) -> None:
         """Run until ``cycle`` (or until ``stop()``, checked first and after events)."""

@@ -497,6 +497,9 @@ def checked_steps(counts: np.ndarray, period: int, n_odometers: int) -> np.ndarr
     return np.ascontiguousarray(counts, np.int16)
 
 
+_NAND = int(EventFlag.NAND)
+
+
 class NandAtPins:
     """``chip`` on the harness's NAND pins, stepped as stepping it every clock would
     (tests/test_rtl_top.py ``simulate``): at cycle c the chip is stepped at
@@ -552,8 +555,8 @@ class NandAtPins:
     def service(self, event: Event) -> bool:
         """After :meth:`RtlHarness.run`: step the chip when the pins changed or its
         deadline is reached; says whether it stepped."""
-        if event.flags & EventFlag.NAND or (self._next_cycle is not None
-                                            and event.cycle >= self._next_cycle):
+        if int(event.flags) & _NAND or (self._next_cycle is not None
+                                        and event.cycle >= self._next_cycle):
             self.update()
             return True
         return False
