@@ -5,6 +5,7 @@ import numpy as np
 from cobs import cobs
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
+from test_host_protocol import ref_ends_inside_block  # the gateware decoder's COBS rule
 
 from odoscope.host import protocol as p
 from odoscope.host.format import NandGeometry, SessionHeader
@@ -407,18 +408,6 @@ def test_random_garbage_is_answered_per_the_spec_and_changes_nothing(chunks):
 # --------------------------------------------------------------------------- oversize
 
 
-def ends_inside_block(frame: bytes) -> bool:
-    """The gateware decoder's COBS error (rtl/cobs_decoder.py), byte by byte: data bytes
-    of the current block still to come when the delimiter arrives."""
-    left, in_frame = 0, False
-    for b in frame:
-        if not in_frame or left == 0:
-            in_frame, left = True, b - 1
-        else:
-            left -= 1
-    return left != 0
-
-
 def status_of(model: DeviceModel, frame: bytes, cut: int | None = None) -> p.Status:
     wire = frame + b"\x00"
     cut = len(wire) if cut is None else cut
@@ -443,7 +432,7 @@ def test_an_oversize_frame_gets_the_gateware_status():
     m = DeviceModel(geometry=SMALL)
     for frame, want in cases:
         assert len(frame) > p.MAX_REQUEST_FRAME and 0 not in frame
-        assert (S.BAD_FRAME if ends_inside_block(frame) else S.TOO_LONG) is want
+        assert (S.BAD_FRAME if ref_ends_inside_block(frame) else S.TOO_LONG) is want
         for cut in (None, 1, 200, 259, len(frame)):
             assert status_of(m, frame, cut) is want
     assert m.errors == {S.BAD_FRAME: 15, S.TOO_LONG: 10}
