@@ -1,0 +1,164 @@
+"""bench/area_breakdown.py: the instance tree, the block names, the stubs of --what-if.
+
+The expected counts are worked out by hand from tiny designs (a registered 4-input AND
+is one LUT4 and one flip-flop; unflattened, an inversion of 4 bits on their way into a
+submodule is 4 LUT4 more, which flattening folds into the AND); the block names are
+those of the RTL's classes.
+"""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import pytest
+from amaranth.back import verilog
+from amaranth.hdl import Module
+from amaranth.lib import wiring
+from amaranth.lib.wiring import In, Out
+
+BENCH = Path(__file__).resolve().parent.parent / "bench"
+if str(BENCH) not in sys.path:
+    sys.path.insert(0, str(BENCH))
+
+import area_breakdown as ab  # noqa: E402
+import yosys_run  # noqa: E402
+from yosys_run import Ice40Cells  # noqa: E402
+
+from odoscope.rtl.top import Top  # noqa: E402
+
+HIER = """
+module leaf(input clk, input [3:0] a, output reg q);
+  always @(posedge clk) q <= &a;
+endmodule
+module mid(input clk, input [3:0] a, output [1:0] q);
+  leaf u0(.clk(clk), .a(a), .q(q[0]));
+  leaf u1(.clk(clk), .a(~a), .q(q[1]));
+endmodule
+module top(input clk, input [3:0] a, input [7:0] d, output [1:0] q, output reg [7:0] r);
+  mid m(.clk(clk), .a(a), .q(q));
+  always @(posedge clk) r <= d;
+endmodule
+"""
+
+
+class Inner(wiring.Component):
+    def __init__(self) -> None:
+        super().__init__({"a": In(4), "o": Out(1)})
+
+    def elaborate(self, platform) -> Module:
+        m = Module()
+        m.d.sync += self.o.eq(self.a.all())
+        return m
+
+
+class Outer(wiring.Component):
+    def __init__(self) -> None:
+        super().__init__({"a": In(4), "o": Out(1), "r": Out(8), "d": In(8)})
+
+    def elaborate(self, platform) -> Module:
+        m = Module()
+        m.submodules.inner = inner = Inner()
+        m.d.comb += [inner.a.eq(self.a), self.o.eq(inner.o)]
+        m.d.sync += self.r.eq(self.d)
+        return m
+
+
+def _cells(c: Ice40Cells) -> tuple[int, int]:
+    return c.lut4, c.dff
+
+
+def test_instances_sum_the_subtrees(tmp_path: Path) -> None:
+    (tmp_path / "hier.v").write_text(HIER)
+    stat = yosys_run.run_stat("read_verilog hier.v; synth_ice40 -noflatten -top top",
+                              "hier", tmp_path)
+    rows = ab.instances(stat, "top", {"": "the top", "leaf[1]": "not this"})
+    got = [(r.path, r.depth, r.module, r.block, _cells(r.own), _cells(r.subtree))
+           for r in rows]
+    assert got == [
+        ("", 0, "top", "the top", (0, 8), (6, 10)),
+        ("mid", 1, "mid", "", (4, 0), (6, 2)),
+        ("mid.leaf[0]", 2, "leaf", "", (1, 1), (1, 1)),
+        ("mid.leaf[1]", 2, "leaf", "", (1, 1), (1, 1)),
+    ]
+    with pytest.raises(yosys_run.YosysError) as e:
+        ab.instances(stat, "nowhere", {})
+    assert str(e.value) == "no module nowhere in the stat output"
+
+
+def test_instances_of_amaranth_names(tmp_path: Path) -> None:
+    (tmp_path / "outer.v").write_text(verilog.convert(Outer(), name="outer",
+                                                      emit_src=False))
+    stat = yosys_run.run_stat("read_verilog -sv outer.v; synth_ice40 -noflatten -top outer",
+                              "outer", tmp_path)
+    rows = ab.instances(stat, "outer", ab.classes(Outer()))
+    got = [(r.path, r.module, r.block, _cells(r.own), _cells(r.subtree)) for r in rows]
+    assert got == [("", "outer", "Outer", (0, 8), (1, 9)),
+                   ("inner", "outer.inner", "Inner", (1, 1), (1, 1))]
+
+
+def test_stub_replaces_a_module_by_constants(tmp_path: Path) -> None:
+    text = verilog.convert(Outer(), name="outer", emit_src=False)
+    for value in (0, 1):
+        (tmp_path / "stub.v").write_text(ab.stub_module(text, "outer.inner", {"o": value}))
+        stat = yosys_run.run_stat("read_verilog -sv stub.v; synth_ice40 -top outer", "stub",
+                                  tmp_path)
+        # the AND and its flip-flop are gone, the 8-bit register stays
+        assert _cells(yosys_run.ice40_cells(yosys_run.design_cells(stat))) == (0, 8)
+        # the top's o is the constant asked for (sat -verify fails the run otherwise)
+        prove = "read_verilog -sv stub.v; hierarchy -top outer; proc; flatten; sat -seq 1"
+        yosys_run.run_stat(f"{prove} -prove o {value} -verify", "prove", tmp_path)
+        with pytest.raises(yosys_run.YosysError) as e:
+            yosys_run.run_stat(f"{prove} -prove o {1 - value} -verify", "prove", tmp_path)
+        assert "(ERROR: Called with -verify and proof did fail!)" in str(e.value)
+
+
+def test_stub_errors() -> None:
+    text = verilog.convert(Outer(), name="outer", emit_src=False)
+    with pytest.raises(ValueError) as e:
+        ab.stub_module(text, "outer.nothing", {})
+    assert str(e.value) == "no module outer.nothing in the Verilog"
+    with pytest.raises(ValueError) as e:
+        ab.stub_module(text, "outer.inner", {"a": 1, "zz": 0})
+    assert str(e.value) == "outer.inner has no output a, zz (outputs: o)"
+
+
+def test_the_what_if_stubs_fit_the_top() -> None:
+    text = None
+    for w in ab.WHAT_IFS.values():
+        if text is None:
+            text, _ = ab.top_verilog(3)
+        stubbed = ab.stub_module(text, w.module, w.outputs)
+        assert len(stubbed) < len(text)
+
+
+def test_classes_of_the_top() -> None:
+    blocks = ab.classes(Top(3))
+    assert blocks[""].startswith("Top: ")
+    assert blocks["recorder.writer.manager.ecc"] == "BchDecoder: " + ab.ROLES["BchDecoder"]
+    assert blocks["recorder.writer.manager.ecc.enc"].startswith("BchEncoder: ")
+    assert blocks["recorder.writer.buffer.bch"].startswith("BchEncoder: ")
+    assert blocks["recorder.writer.buffer.crc"] == "CRC-32"
+    assert blocks["command_link.receiver.crc"] == "CRC-16"
+    assert blocks["recorder.core.qep2"].startswith("QuadratureDecoder: ")
+    assert blocks["line_rx"].startswith("UartRx: ")
+    assert "recorder.core.qep3" not in blocks
+
+
+def test_breakdown_table_shares() -> None:
+    top = ab.Instance("", 0, "t", "top", Ice40Cells(0, 0, 0, 0, {}),
+                      Ice40Cells(1056, 2640, 3, 4, {}))
+    child = ab.Instance("a.b", 2, "t.a.b", "child", Ice40Cells(1, 2, 0, 0, {}),
+                        Ice40Cells(528, 264, 5, 6, {}))
+    lines = ab.breakdown_table([top, child])
+    assert lines[2] == ("| odoscope_top | top | 1056 | 2640 | 3 | 4 | 0 | 0 | 100.0 %, 20.0 % "
+                        "| 100.0 %, 50.0 % |")
+    assert lines[3] == ("| . . b | child | 528 | 264 | 5 | 6 | 1 | 2 | 50.0 %, 10.0 % "
+                        "| 10.0 %, 5.0 % |")
+
+
+def test_bad_odometer_count() -> None:
+    with pytest.raises(SystemExit) as e:
+        ab.main(["--odometers", "17"])
+    assert str(e.value) == ("area_breakdown: --odometers: n_odometers must be an integer in "
+                            "1..16, not 17")
