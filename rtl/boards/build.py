@@ -28,7 +28,7 @@ from pathlib import Path
 from .board_top import BoardTop
 from .resources import BOARDS, Board, board
 
-__all__ = ["BuildError", "BuildReport", "build", "main", "tool_environment"]
+__all__ = ["BuildError", "BuildReport", "build", "check_timing", "main", "tool_environment"]
 
 #: The tools each family needs, as Amaranth names them, and their YoWASP commands.
 TOOLS = {
@@ -186,10 +186,16 @@ def build(board_name: str, *, odometers: int | None = None, clock_hz: int | None
                        if k.startswith(("SB_DFF", "TRELLIS_FF"))), seconds=seconds)
     (build_dir / "report.md").write_text(report.markdown())
     (build_dir / "report.json").write_text(json.dumps(asdict(report), indent=2) + "\n")
-    if not report.timing_met:
-        raise BuildError(f"{b.name}: timing not met: {report.fmax_mhz:.2f} MHz against "
-                         f"{report.clock_hz / 1e6:.3f} MHz (report in {build_dir})")
+    check_timing(report)
     return report
+
+
+def check_timing(report: BuildReport) -> None:
+    """BuildError unless the report's Fmax reaches its clock."""
+    if not report.timing_met:
+        raise BuildError(f"{report.board}: timing not met: {report.fmax_mhz:.2f} MHz "
+                         f"against {report.clock_hz / 1e6:.3f} MHz (report beside "
+                         f"{report.bitstream})")
 
 
 def main(argv: list[str] | None = None) -> int:
