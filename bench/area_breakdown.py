@@ -17,7 +17,8 @@ with YoWASP Yosys ``synth_ice40 -device u`` twice:
   into submodules, outputs nobody reads); both totals are printed.
 
 ``--what-if NAME`` adds a flattened run of a variant (:data:`WHAT_IFS`: a module
-replaced by a stub whose outputs are constants), for a measured saving; ``--ecp5`` adds
+replaced by a stub whose outputs are constants, or an instance's inputs tied to 0),
+for a measured saving; ``--ecp5`` adds
 the flattened ``synth_ecp5`` totals. ``--odometers`` picks the sizes, ``--json PATH``
 writes every number; the markdown goes to stdout, headed by the command, date, machine
 and Yosys version.
@@ -45,7 +46,7 @@ import re
 import sys
 import time
 from collections.abc import Mapping
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field
 from datetime import UTC, datetime
 from pathlib import Path
 
@@ -67,6 +68,7 @@ from yosys_run import (
 )
 
 from odoscope.rtl.core_interface import MAX_ODOMETERS, check_int
+from odoscope.rtl.layout import session_header_struct
 from odoscope.rtl.top import Top, top_verilog
 
 PROG = "area_breakdown"
@@ -80,27 +82,71 @@ FLAT_FLOW = SYNTH
 ECP5_FLOW = f"synth_ecp5 -top {TOP}"
 
 
+def header_field_bits(*names: str) -> tuple[str, ...]:
+    """``[lo:hi]`` bit ranges of the session header struct's fields ``names``
+    (:func:`~odoscope.rtl.layout.session_header_struct`), for a tie of the header port."""
+    layout = session_header_struct()
+    fields = dict(iter(layout))
+    return tuple(f"[{fields[n].offset}:{fields[n].offset + fields[n].width}]" for n in names)
+
+
 @dataclass(frozen=True)
 class WhatIf:
-    """A variant of the top: ``module`` (a Verilog module name of ``odoscope_top``)
-    replaced by a stub whose outputs are 0, except those in ``outputs`` (port ->
-    value)."""
+    """A variant of the top, one of two kinds: ``module`` (a Verilog module name of
+    ``odoscope_top``) replaced by a stub whose outputs are 0, except those in
+    ``outputs`` (port -> value); or, with ``ports``, the instance ``instance`` in
+    ``module`` (its parent) with those input ports tied to 0, so that Yosys removes
+    whatever only they fed."""
 
     label: str
     module: str
-    outputs: Mapping[str, int]
+    outputs: Mapping[str, int] = field(default_factory=dict)
+    instance: str = ""
+    ports: tuple[str, ...] = ()
 
+    def apply(self, verilog: str) -> str:
+        """``verilog`` with this variant applied (ValueError: see :func:`stub_module`,
+        :func:`tie_inputs`)."""
+        if self.ports:
+            return tie_inputs(verilog, self.module, self.instance, self.ports)
+        return stub_module(verilog, self.module, self.outputs)
+
+
+#: STATUS fields whose source is a counter or register that nothing else in the
+#: command link reads (docs/protocol.md, STATUS): the link's inputs that carry them.
+STATUS_ONLY_INPUTS = (
+    *(f"recorder_status__core__{n}" for n in ("sample_count", "records_written",
+                                             "overflow_count", "qep_error_counts")),
+    *(f"recorder_status__storage__{n}" for n in (
+        "session_id", "lost_records", "data_pages", "pages_written", "append_row",
+        "bad_blocks", "program_failures", "erase_failures", "corrected_bits",
+        "uncorrectable_sectors")),
+    *(f"imu_status__{n}" for n in ("samples", "bad_checksum", "framing_errors", "overruns",
+                                   "unknown", "truncated", "oversized")),
+)
+
+#: The session header's fields that only the header page reads (the others: constants,
+#: and sampling_distance and enable_mask, which the sampling core takes too).
+HEADER_FLOATS = ("odometer_radius_m", "pipe_outer_diameter_m", "counts_per_m", "angle_deg")
 
 #: The variants ``--what-if`` can measure.
 WHAT_IFS = {
     "no_bch_decoder": WhatIf(
         "without the read-back BCH decoder (always ready, error counts 0)",
         f"{TOP}.recorder.writer.manager.ecc", {"ready": 1}),
+    "status_counters_tied": WhatIf(
+        "with STATUS's counter fields tied to 0 at the command link",
+        TOP, instance="command_link", ports=STATUS_ONLY_INPUTS),
+    "header_floats_tied": WhatIf(
+        "with the session header's float fields (radius, diameter, counts_per_m, "
+        "angle_deg: written only to the header page) tied to 0 at the recorder",
+        TOP, instance="recorder", ports=tuple(
+            "control__header" + bits for bits in header_field_bits(*HEADER_FLOATS))),
 }
 
 #: What each class is, for the breakdown's "block" column.
 ROLES = {
-    "Top": "the top's own logic: status LED, pin glue",
+    "Top": "the whole logger; own logic: status LED, pin glue",
     "Recorder": "sampling core + page writer + NAND controller",
     "SamplingCore": "sampling core",
     "RecordBuilder": "record builder: holding and shift registers, counters",
@@ -211,17 +257,24 @@ def instances(stat: dict, top: str, blocks: Mapping[str, str]) -> list[Instance]
     return out
 
 
+def _module_span(verilog: str, module: str) -> tuple[int, int]:
+    """Where the body of ``module`` (its name without the escape ``\\``) starts (after
+    its header line) and ends (at ``endmodule``) in ``verilog``; ValueError if it is not
+    there."""
+    head = re.compile(r"^module \\?" + re.escape(module) + r" ?\(.*?\);\n", re.M | re.S)
+    found = head.search(verilog)
+    if not found:
+        raise ValueError(f"no module {module} in the Verilog")
+    return found.end(), verilog.index("\nendmodule", found.end())
+
+
 def stub_module(verilog: str, module: str, outputs: Mapping[str, int]) -> str:
     """``verilog`` with the body of ``module`` (its name as written after ``module``,
     without the escape ``\\``) replaced by its port declarations and constant outputs:
     0, or ``outputs[port]``. ValueError if the module is not there, or ``outputs``
     names a port that is not one of its outputs."""
-    head = re.compile(r"^module \\?" + re.escape(module) + r" \(.*?\);\n", re.M | re.S)
-    found = head.search(verilog)
-    if not found:
-        raise ValueError(f"no module {module} in the Verilog")
-    end = verilog.index("\nendmodule", found.end())
-    body = verilog[found.end():end]
+    start, end = _module_span(verilog, module)
+    body = verilog[start:end]
     ports = re.findall(r"^\s*(input|output|inout)\s+(\[[^\]]+\]\s+)?(\\?\S+?)\s*;", body,
                        re.M)
     outs = {name: width for kind, width, name in ports if kind == "output"}
@@ -234,7 +287,66 @@ def stub_module(verilog: str, module: str, outputs: Mapping[str, int]) -> str:
     for name in outs:
         sep = " " if name.startswith("\\") else ""
         lines.append(f"  assign {name}{sep} = {outputs.get(name, 0)};")
-    return verilog[:found.end()] + "\n".join(lines) + verilog[end:]
+    return verilog[:start] + "\n".join(lines) + verilog[end:]
+
+
+_SPEC = re.compile(r"^([A-Za-z_][A-Za-z0-9_$]*)(?:\[(\d+):(\d+)\])?$")
+
+
+def tie_inputs(verilog: str, module: str, instance: str, ports: tuple[str, ...]) -> str:
+    """``verilog`` with input connections of the instance ``instance`` in ``module``
+    (names as after ``module``, without the escape ``\\``) tied to 0: a port named
+    alone, ``.<port>(...)`` becomes ``.<port>(0)``; ``<port>[lo:hi]`` ties bits lo..hi-1
+    only (the port must be connected to a wire of ``module``: the other bits stay that
+    wire's; several ranges of one port may be given). ValueError if the module, the
+    instance, a port connection or the wire is not there, or a range is outside it."""
+    start, end = _module_span(verilog, module)
+    inst = re.compile(r"^  \\?\S+ +" + re.escape(instance) + r" \(\n(.*?)\n  \);", re.M | re.S)
+    at = inst.search(verilog, start, end)
+    if not at:
+        raise ValueError(f"no instance {instance} in {module}")
+    conns = at.group(1)
+    ranges: dict[str, list[tuple[int, int]] | None] = {}
+    for spec in ports:
+        m = _SPEC.match(spec)
+        if not m:
+            raise ValueError(f"bad port {spec!r}: <name> or <name>[lo:hi]")
+        name = m.group(1)
+        if m.group(2) is None:
+            ranges[name] = None
+        elif ranges.get(name, []) is not None:
+            ranges.setdefault(name, []).append((int(m.group(2)), int(m.group(3))))
+    connected = {name: re.search(r"^    \." + re.escape(name) + r"\((.*?)\),?$", conns, re.M)
+                 for name in ranges}
+    missing = [name for name, c in connected.items() if c is None]
+    if missing:
+        raise ValueError(f"instance {instance} in {module} has no port {', '.join(missing)}")
+    for name, bits in ranges.items():
+        expr = connected[name].group(1).strip()
+        if bits is None:
+            value = "0"
+        else:
+            decl = re.search(r"^  wire \[(\d+):0\] " + re.escape(expr) + r" ?;$",
+                             verilog[start:end], re.M)
+            if not decl:
+                raise ValueError(f"port {name} of {instance} is not connected to a wire "
+                                 f"of {module} (it is {expr!r})")
+            width = int(decl.group(1)) + 1
+            keep, pos = [], width  # from the top bit down
+            for lo, hi in sorted(bits, reverse=True):
+                if not 0 <= lo < hi <= pos:
+                    raise ValueError(f"bits {lo}:{hi} of {name} are outside its {width} "
+                                     f"bits or overlap")
+                if hi < pos:
+                    keep.append(f"{expr}[{pos - 1}:{hi}]")
+                keep.append(f"{hi - lo}'h0")
+                pos = lo
+            if pos:
+                keep.append(f"{expr}[{pos - 1}:0]")
+            value = "{ " + ", ".join(keep) + " }"
+        conns = re.sub(r"^(    \." + re.escape(name) + r")\(.*?\)(,?)$",
+                       lambda m, v=value: f"{m.group(1)}({v}){m.group(2)}", conns, flags=re.M)
+    return verilog[:at.start(1)] + conns + verilog[at.end(1):]
 
 
 def _pct(part: float, whole: float) -> str:
@@ -298,13 +410,16 @@ def analyse(n: int, what_ifs: list[str], ecp5: bool, log=print) -> dict:
 
     entry["what_if"] = {}
     for name in what_ifs:
-        w = WHAT_IFS[name]
-        variant = f"{stem}_{name}"
-        (BUILD / f"{variant}.v").write_text(stub_module(text, w.module, w.outputs))
+        parts = [WHAT_IFS[part] for part in name.split("+")]
+        variant = f"{stem}_{name.replace('+', '_')}"
+        changed = text
+        for w in parts:
+            changed = w.apply(changed)
+        (BUILD / f"{variant}.v").write_text(changed)
         log(f"{PROG}: Top({n}) {name} (flattened) ...")
         stat, seconds = _synth(variant, FLAT_FLOW)
         entry["seconds"][name] = seconds
-        entry["what_if"][name] = {"label": w.label, "module": w.module,
+        entry["what_if"][name] = {"label": "; ".join(w.label for w in parts),
                                   "cells": asdict(ice40_cells(design_cells(stat)))}
     if ecp5:
         log(f"{PROG}: Top({n}) synth_ecp5 (flattened) ...")
@@ -368,11 +483,16 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--odometers", type=int, nargs="+", default=list(SIZES), metavar="N",
                    help="Top sizes (default: 3 8)")
     p.add_argument("--what-if", nargs="+", default=[], metavar="NAME",
-                   choices=sorted(WHAT_IFS), help="variants to measure, flattened: "
+                   help="variants to measure, flattened (NAME+NAME: both at once): "
                    + "; ".join(f"{k}: {w.label}" for k, w in WHAT_IFS.items()))
     p.add_argument("--ecp5", action="store_true", help="also the flattened synth_ecp5")
     p.add_argument("--json", type=Path, metavar="PATH", help="also write the numbers here")
     args = p.parse_args(argv)
+    for name in args.what_if:
+        unknown = [part for part in name.split("+") if part not in WHAT_IFS]
+        if unknown:
+            raise SystemExit(f"{PROG}: --what-if: no variant {', '.join(unknown)} (one of "
+                             f"{', '.join(WHAT_IFS)}, or several joined by +)")
     for n in args.odometers:
         try:
             check_int("n_odometers", n, 1, MAX_ODOMETERS)  # as Top checks it

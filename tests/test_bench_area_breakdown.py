@@ -123,13 +123,81 @@ def test_stub_errors() -> None:
     assert str(e.value) == "outer.inner has no output a, zz (outputs: o)"
 
 
-def test_the_what_if_stubs_fit_the_top() -> None:
-    text = None
+def test_tie_inputs_removes_what_they_fed(tmp_path: Path) -> None:
+    text = verilog.convert(Outer(), name="outer", emit_src=False)
+    tied = ab.tie_inputs(text, "outer", "inner", ("a",))
+    assert "    .a(0),\n    .clk(clk)," in tied
+    assert tied.replace("    .a(0),", "    .a(a),") == text
+    (tmp_path / "tied.v").write_text(tied)
+    stat = yosys_run.run_stat("read_verilog -sv tied.v; synth_ice40 -top outer", "tied",
+                              tmp_path)
+    # the AND of a tied 0 is 0: its LUT and flip-flop go, the 8-bit register stays
+    assert _cells(yosys_run.ice40_cells(yosys_run.design_cells(stat))) == (0, 8)
+    # the last connection has no comma
+    assert ab.tie_inputs(text, "outer", "inner", ("rst",)).count("    .rst(0)\n  );") == 1
+
+
+def test_tie_inputs_errors() -> None:
+    text = verilog.convert(Outer(), name="outer", emit_src=False)
+    with pytest.raises(ValueError) as e:
+        ab.tie_inputs(text, "inner", "inner", ("a",))
+    assert str(e.value) == "no module inner in the Verilog"
+    with pytest.raises(ValueError) as e:
+        ab.tie_inputs(text, "outer", "other", ("a",))
+    assert str(e.value) == "no instance other in outer"
+    with pytest.raises(ValueError) as e:
+        ab.tie_inputs(text, "outer", "inner", ("a", "b", "c"))
+    assert str(e.value) == "instance inner in outer has no port b, c"
+
+
+def test_tie_bits_of_an_input(tmp_path: Path) -> None:
+    text = verilog.convert(Outer(), name="outer", emit_src=False)
+    tied = ab.tie_inputs(text, "outer", "inner", ("a[0:1]", "a[2:3]"))
+    assert "    .a({ a[3:3], 1'h0, a[1:1], 1'h0 }),\n" in tied
+    assert ab.tie_inputs(text, "outer", "inner", ("a[1:4]",)).count(
+        "    .a({ 3'h0, a[0:0] }),\n") == 1
+    (tmp_path / "bits.v").write_text(tied)
+    stat = yosys_run.run_stat("read_verilog -sv bits.v; synth_ice40 -top outer", "bits",
+                              tmp_path)
+    # an AND with a bit tied to 0 is 0
+    assert _cells(yosys_run.ice40_cells(yosys_run.design_cells(stat))) == (0, 8)
+
+
+@pytest.mark.parametrize(("ports", "message"), [
+    (("a[2:5]",), "bits 2:5 of a are outside its 4 bits or overlap"),
+    (("a[0:2]", "a[1:3]"), "bits 0:2 of a are outside its 4 bits or overlap"),
+    (("a[2:2]",), "bits 2:2 of a are outside its 4 bits or overlap"),
+    (("a[x:1]",), "bad port 'a[x:1]': <name> or <name>[lo:hi]"),
+    (("clk[0:1]",), "port clk of inner is not connected to a wire of outer (it is 'clk')"),
+])
+def test_tie_bits_errors(ports, message) -> None:
+    text = verilog.convert(Outer(), name="outer", emit_src=False)
+    with pytest.raises(ValueError) as e:
+        ab.tie_inputs(text, "outer", "inner", ports)
+    assert str(e.value) == message
+
+
+def test_header_floats_are_the_fields_only_the_header_page_reads() -> None:
+    # offsets of fmt.SESSION_HEADER: magic 4, versions 2 + 2, session 4, firmware 4,
+    # clock 4, n 1, reserved 1, enable_mask 2, sampling_distance 4 bytes: 28 bytes, then
+    # radius, diameter, 16 counts_per_m, 16 angle_deg (f32 each), then 2 + 2 bytes
+    assert ab.header_field_bits(*ab.HEADER_FLOATS) == (
+        "[224:256]", "[256:288]", "[288:800]", "[800:1312]")
+    assert "sampling_distance" not in ab.HEADER_FLOATS
+    assert "enable_mask" not in ab.HEADER_FLOATS
+
+
+def test_the_what_ifs_fit_the_top() -> None:
+    text, _ = ab.top_verilog(3)
     for w in ab.WHAT_IFS.values():
-        if text is None:
-            text, _ = ab.top_verilog(3)
-        stubbed = ab.stub_module(text, w.module, w.outputs)
-        assert len(stubbed) < len(text)
+        changed = w.apply(text)
+        assert changed != text
+        if w.ports:  # only connections changed
+            assert len(changed.splitlines()) == len(text.splitlines())
+            differ = [(a, b) for a, b in zip(text.splitlines(), changed.splitlines(),
+                                             strict=True) if a != b]
+            assert len(differ) == len({p.split("[")[0] for p in w.ports})
+            assert all(a.startswith("    .") and b.startswith("    .") for a, b in differ)
 
 
 def test_classes_of_the_top() -> None:
@@ -162,3 +230,11 @@ def test_bad_odometer_count() -> None:
         ab.main(["--odometers", "17"])
     assert str(e.value) == ("area_breakdown: --odometers: n_odometers must be an integer in "
                             "1..16, not 17")
+
+
+def test_unknown_what_if() -> None:
+    with pytest.raises(SystemExit) as e:
+        ab.main(["--what-if", "no_bch_decoder+nothing"])
+    assert str(e.value) == ("area_breakdown: --what-if: no variant nothing (one of "
+                            "no_bch_decoder, status_counters_tied, header_floats_tied, or "
+                            "several joined by +)")
