@@ -85,6 +85,8 @@ bench: $(STAMP) simulators
 	$(PY) bench/system_speed.py
 	$(PY) bench/harness_flags.py
 	$(PY) bench/wrapper_reset.py
+	$(PY) bench/area_breakdown.py
+	$(PY) bench/board_fit.py
 
 clean:
 	rm -rf build sim_build .pytest_cache
