@@ -4,6 +4,7 @@
 # Ref:   branches ~5 1/m) and sec. 3.1-3.2 (transient, partial or complete slip and loss
 # Ref:   of contact from contact forces, roughness, vibration and discontinuities).
 # Ref: ASME B36.10M (NPS 4 OD 114.3 mm, NPS 6 OD 168.3 mm) for branch openings.
+# Ref: ASME B16.9 (long-radius elbow R = 1.5 x NPS: 0.381 m for NPS 10).
 """Odometer slip: how much of its contact point's path each wheel actually rolls.
 
 A slipping wheel rolls less than the path under it, never more. The model combines,
@@ -27,19 +28,40 @@ per odometer ``i`` and per step, a rolled fraction ``f_i`` in [0, 1]:
 
 Bounces and skids arrive as renewal processes in distance whose spacing is gamma
 distributed with shape ``regularity`` (1 = Poisson; larger = more even spacing, like a
-vibration), at ``bounce_rate_per_m`` / ``skid_rate_per_m`` on straights and
-``elbow_bounce_rate_per_m`` / ``elbow_skid_rate_per_m`` in elbow zones (the elbow
-extended by ``elbow_margin_m`` at both ends, where the tool body enters and leaves the
-bend); bounces in elbow zones last ``elbow_bounce_length_m``. The tool bounces once at
-a time and settles between bounces: a random bounce on a straight is dropped when it
-comes closer than ``bounce_gap_m`` to another bounce (``elbow_bounce_gap_m`` between
-bounces in elbow zones) or closer than ``feature_clearance_m`` to a feature; the
-fixed-place bounces below always win. Features cause their own events, at fixed
-places:
+vibration). Their rates follow from their causes:
 
-- every elbow pass: one contact loss of all far-side wheels, with ``alpha`` on a
-  random odometer (for 3 odometers: two wheels lifted, K = 14.65 1/m), length uniform
-  in ``elbow_bounce_m`` (``elbow_bounce=True``), so every elbow shows a K > 10 sample;
+- **curvature**: in the zone of a bend (the bend extended by ``elbow_margin_m`` at both
+  ends, where the tool body enters and leaves it) the rate is
+  ``rate + (elbow_rate - rate) * w`` with the bend weight
+  ``w = clip((K D - 1 / bend_onset_r_over_d) / (1 / bend_full_r_over_d - 1 /
+  bend_onset_r_over_d), 0, 1)``, ``K = 1 / R`` the bend's curvature and ``D`` the pipe
+  bore (:meth:`SlipModel.bend_weight`): the tool body's misfit in a bend (its sagitta
+  ``L^2 K / 8`` against the radial clearance, with the tool length ``L`` and the
+  clearance both scaling with ``D``) and the change of the wheel loads grow with ``K``.
+  A bend of ``R >= bend_onset_r_over_d`` diameters rolls like a straight (``w = 0``); at
+  ``R <= bend_full_r_over_d`` diameters (the paper's elbows, R 0.381 m = 1.5 bores of
+  the 10 in pipe) it has the full elbow-zone rates ``elbow_bounce_rate_per_m`` /
+  ``elbow_skid_rate_per_m``. ``rate`` is ``bounce_rate_per_m`` / ``skid_rate_per_m``.
+- **speed**: every random rate is multiplied by :meth:`SlipModel.speed_factor`,
+  ``(v / speed_ref_mps) ** speed_exponent`` with ``v`` the run's nominal speed (1 at
+  the paper's 0.5 m/s).
+
+A random bounce in a bend zone is an elbow bounce (cause ``elbow``, length
+``elbow_bounce_length_m``, gap ``elbow_bounce_gap_m``) with probability ``w`` (in a full
+zone every one, without a draw, as in the paper's elbows), else a plain one. The tool
+bounces once at a time and settles between bounces: a random plain bounce is dropped
+when it comes closer than ``bounce_gap_m`` to another bounce (``elbow_bounce_gap_m``
+between elbow bounces) or closer than ``feature_clearance_m`` to a feature; the
+fixed-place bounces below always win.
+Features cause their own events, at fixed places:
+
+- every pass through a tight bend (``R < elbow_bounce_max_r_over_d`` bores): one
+  contact loss of all far-side wheels, with ``alpha`` on a random odometer (for 3
+  odometers: two wheels lifted, K = 14.65 1/m), length uniform in ``elbow_bounce_m``
+  (``elbow_bounce=True``), so every elbow shows a K > 10 sample. It is the impact of
+  the tool's nose on the outer wall where the curvature steps from 0 to ``1 / R``, one
+  per pass whatever the bend's length; a bend wide enough for the body to follow it
+  without touching the wall (a field bend) has no such impact;
 - flanges and welds: a bounce with probability ``flange_bounce`` / ``weld_bounce``
   (length uniform in ``joint_bounce_m``);
 - gate valves: every wheel loses contact over the gate slot (``valve_gap_m`` at the
@@ -53,7 +75,8 @@ places:
 A step is covered by an event when its centreline midpoint lies inside the event.
 All randomness comes from the generator passed in, so a seed fixes every event.
 :data:`PAPER` is calibrated to the paper's 10-lap figures (``docs/simulator.md``);
-:data:`NONE` rolls exactly the path.
+:data:`NONE` rolls exactly the path. ``python -m odoscope.sim.slip`` prints the bend
+law's effect on single bends of 1.5 to 40 bores (the figures in ``docs/simulator.md``).
 """
 
 from __future__ import annotations
@@ -64,9 +87,10 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from .pipeline import Pipeline
+from .pipeline import PAPER_OD_M, PAPER_WALL_M, Pipeline
 
-__all__ = ["NONE", "PAPER", "PRESETS", "SlipEvents", "SlipModel", "rolled_fraction"]
+__all__ = ["NONE", "PAPER", "PRESETS", "SlipEvents", "SlipModel", "bend_weights",
+           "pipe_bore_m", "rolled_fraction"]
 
 # NPS -> outside diameter in metres (ASME B36.10M)
 _NPS_OD_M = {2: 0.0603, 3: 0.0889, 4: 0.1143, 6: 0.1683, 8: 0.2191, 10: 0.27305,
@@ -108,6 +132,11 @@ class SlipModel:
     branch_edge_m: tuple[float, float] = (0.02, 0.04)
     branch_bounce: float = 0.0
     branch_bounce_m: tuple[float, float] = (0.04, 0.07)
+    bend_onset_r_over_d: float = 5.0
+    bend_full_r_over_d: float = 1.5
+    elbow_bounce_max_r_over_d: float = 5.0
+    speed_ref_mps: float = 0.5
+    speed_exponent: float = 1.0
 
     def __post_init__(self) -> None:
         for name in ("creep", "lift_threshold"):
@@ -138,10 +167,49 @@ class SlipModel:
             lo, hi = getattr(self, name)
             if not 0 < lo <= hi:
                 raise ValueError(f"SlipModel.{name} must be (lo, hi) with 0 < lo <= hi")
+        full, onset = self.bend_full_r_over_d, self.bend_onset_r_over_d
+        if not (0 < full < onset and math.isfinite(full)):
+            raise ValueError(f"SlipModel.bend_full_r_over_d must be positive and below "
+                             f"bend_onset_r_over_d, not {full!r} and {onset!r}")
+        for name in ("elbow_bounce_max_r_over_d", "speed_ref_mps"):
+            if not getattr(self, name) > 0:
+                raise ValueError(f"SlipModel.{name} must be positive")
+        if not (self.speed_exponent >= 0 and math.isfinite(self.speed_exponent)):
+            raise ValueError(f"SlipModel.speed_exponent must be finite and not negative, "
+                             f"not {self.speed_exponent!r}")
 
     def with_(self, **changes: object) -> SlipModel:
         """A copy with some parameters changed."""
         return replace(self, **changes)
+
+    def bend_weight(self, curvature_per_m: float | np.ndarray, bore_m: float
+                    ) -> np.ndarray:
+        """Share of the elbow-zone rates a bend of curvature ``K`` (1/m) in a pipe of
+        bore ``D`` (m) gets, in [0, 1]: 0 for ``R >= bend_onset_r_over_d * D``, 1 for
+        ``R <= bend_full_r_over_d * D``, linear in ``K`` between."""
+        kd = np.asarray(curvature_per_m, np.float64) * bore_m
+        lo, hi = 1.0 / self.bend_onset_r_over_d, 1.0 / self.bend_full_r_over_d
+        return np.where(kd >= hi, 1.0, np.where(kd > lo, (kd - lo) / (hi - lo), 0.0))
+
+    def speed_factor(self, speed_mps: float) -> float:
+        """Factor on every random rate at nominal speed ``speed_mps`` (m/s):
+        ``(v / speed_ref_mps) ** speed_exponent``, exactly 1 at the reference speed.
+        Raises ``ValueError`` unless ``speed_mps`` is positive and finite."""
+        v = float(speed_mps)
+        if not (v > 0 and math.isfinite(v)):
+            raise ValueError(f"speed must be positive and finite, not {speed_mps!r}")
+        if v == self.speed_ref_mps:
+            return 1.0
+        return (v / self.speed_ref_mps) ** self.speed_exponent
+
+    def zone_rates(self, curvature_per_m: float | np.ndarray, bore_m: float,
+                   speed_mps: float | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """``(bounce, skid)`` rates per metre in the zone of a bend of curvature ``K``
+        (0: a straight) at nominal speed ``speed_mps`` (None: ``speed_ref_mps``)."""
+        w = self.bend_weight(curvature_per_m, bore_m)
+        f = 1.0 if speed_mps is None else self.speed_factor(speed_mps)
+        return (_blend(self.bounce_rate_per_m, self.elbow_bounce_rate_per_m, w) * f,
+                _blend(self.skid_rate_per_m, self.elbow_skid_rate_per_m, w) * f)
 
     @property
     def is_none(self) -> bool:
@@ -226,6 +294,48 @@ class _Builder:
         return SlipEvents(*(c[order] for c in cols))
 
 
+def _blend(rate: float, elbow_rate: float, w: np.ndarray) -> np.ndarray:
+    """``rate + (elbow_rate - rate) w``, exactly ``rate`` at 0 and ``elbow_rate`` at 1."""
+    return np.where(w >= 1, elbow_rate, np.where(w > 0, rate + (elbow_rate - rate) * w,
+                                                 rate))
+
+
+def pipe_bore_m(pipeline: Pipeline) -> float:
+    """Inside diameter of ``pipeline`` in metres (the paper's 10 in schedule 40 bore,
+    0.2545 m, when the pipeline gives no diameter)."""
+    bore = pipeline.outer_diameter_m - 2 * pipeline.wall_thickness_m
+    return bore if pipeline.outer_diameter_m > 0 and bore > 0 else PAPER_OD_M - 2 * PAPER_WALL_M
+
+
+def bend_weights(model: SlipModel, pipeline: Pipeline, s: np.ndarray | float, laps: int = 1
+                 ) -> np.ndarray:
+    """Bend weight (:meth:`SlipModel.bend_weight`) at run distances ``s`` (m): that of
+    the bend whose zone (the bend extended by ``elbow_margin_m`` at both ends) holds
+    ``s``, the largest where zones overlap, 0 outside every zone. The random rates at
+    ``s`` are ``rate + (elbow_rate - rate) * weight``, times the speed factor."""
+    s = np.asarray(s, np.float64)
+    flat = s.ravel()
+    order = np.argsort(flat, kind="stable")
+    w_sorted = _zone_weights(model, pipeline, flat[order], laps)
+    out = np.empty(len(flat))
+    out[order] = w_sorted
+    return out.reshape(s.shape)
+
+
+def _zone_weights(model: SlipModel, pipeline: Pipeline, grid: np.ndarray, laps: int
+                  ) -> np.ndarray:
+    """Bend weight on an ascending ``grid`` of run distances."""
+    w = np.zeros(len(grid))
+    bore = pipe_bore_m(pipeline)
+    for a, b, sec, _ in _zones(pipeline, laps)["elbow"]:
+        wk = float(model.bend_weight(sec.curvature, bore))
+        if wk > 0:
+            i0, i1 = np.searchsorted(grid, [a - model.elbow_margin_m,
+                                            b + model.elbow_margin_m])
+            np.maximum(w[i0:i1], wk, out=w[i0:i1])
+    return w
+
+
 def _smooth_noise(rng: np.random.Generator, x: np.ndarray, wavelength: float,
                   n_terms: int = 4) -> np.ndarray:
     """A smooth random function of x in [-1, 1] (sum of sinusoids, normalised)."""
@@ -307,15 +417,19 @@ def _zones(pipeline: Pipeline, laps: int) -> dict[str, list]:
 
 def rolled_fraction(model: SlipModel, pipeline: Pipeline, s_end: np.ndarray,
                     roll_deg: np.ndarray, angles_deg: np.ndarray, rng: np.random.Generator,
-                    laps: int = 1) -> tuple[np.ndarray, SlipEvents]:
+                    laps: int = 1, speed_mps: float | None = None
+                    ) -> tuple[np.ndarray, SlipEvents]:
     """Fraction of its contact point's path each odometer rolls in each step.
 
     ``s_end`` (T,): centreline run distance at the end of each step (non-decreasing,
     from 0 at the start of the run); ``roll_deg`` (T,): tool roll in the pipeline frame
-    at each step; ``angles_deg`` (N,): odometer angles in the tool frame. Returns
-    ``(f, events)`` with ``f`` of shape (T, N) in [0, 1] and the :class:`SlipEvents`.
-    A step is covered by an event when its centreline midpoint lies in the event.
+    at each step; ``angles_deg`` (N,): odometer angles in the tool frame; ``speed_mps``:
+    the run's nominal speed for :meth:`SlipModel.speed_factor` (None: the model's
+    reference speed, factor 1). Returns ``(f, events)`` with ``f`` of shape (T, N) in
+    [0, 1] and the :class:`SlipEvents`. A step is covered by an event when its
+    centreline midpoint lies in the event. Raises ``ValueError`` on a bad speed.
     """
+    speed = 1.0 if speed_mps is None else model.speed_factor(speed_mps)
     s_end = np.asarray(s_end, np.float64)
     theta = np.radians(np.asarray(angles_deg, np.float64))
     n = len(theta)
@@ -327,24 +441,29 @@ def rolled_fraction(model: SlipModel, pipeline: Pipeline, s_end: np.ndarray,
     zones = _zones(pipeline, laps)
     ev = _Builder()
 
-    # ---- elbow zones on a 1 mm grid and the renewal processes
+    # ---- bend zones on a 1 mm grid and the renewal processes
     dx = 1e-3
     grid = np.arange(0.0, total + 2 * dx, dx)
-    in_elbow = np.zeros(len(grid), bool)
-    for a, b, _, _ in zones["elbow"]:
-        i0, i1 = np.searchsorted(grid, [a - model.elbow_margin_m, b + model.elbow_margin_m])
-        in_elbow[i0:i1] = True
+    weight = _zone_weights(model, pipeline, grid, laps)
 
-    def process(rate: float, elbow_rate: float) -> tuple[np.ndarray, np.ndarray]:
-        """Event positions and whether each is in an elbow zone."""
+    def process(rate: float, elbow_rate: float, split: bool = False
+                ) -> tuple[np.ndarray, np.ndarray]:
+        """Event positions and whether each is an elbow event (with ``split``: with
+        probability the bend weight where the zone is partial)."""
         if rate <= 0 and elbow_rate <= 0:
             return np.zeros(0), np.zeros(0, bool)
-        density = np.where(in_elbow, elbow_rate, rate)
+        density = _blend(rate, elbow_rate, weight)
+        if speed != 1.0:
+            density = density * speed
         cum = np.concatenate([[0.0], np.cumsum(density[:-1] * dx)])
         pos = _renewal(rng, grid, cum, model.regularity)
         pos = pos[pos < total]
-        return pos, in_elbow[np.minimum(np.round(pos / dx).astype(np.int64),
-                                        len(grid) - 1)]
+        w = weight[np.minimum(np.round(pos / dx).astype(np.int64), len(grid) - 1)]
+        elbow = w >= 1
+        part = (w > 0) & ~elbow
+        if split and part.any():
+            elbow[part] = rng.uniform(0, 1, int(part.sum())) < w[part]
+        return pos, elbow
 
     def lifted(alpha: np.ndarray) -> np.ndarray:
         """(events, N) mask of the odometers a bounce towards alpha lifts."""
@@ -361,7 +480,7 @@ def rolled_fraction(model: SlipModel, pipeline: Pipeline, s_end: np.ndarray,
     def uniform_len(span: tuple[float, float], k: int) -> np.ndarray:
         return rng.uniform(span[0], span[1], k)
 
-    pos, elbow = process(model.bounce_rate_per_m, model.elbow_bounce_rate_per_m)
+    pos, elbow = process(model.bounce_rate_per_m, model.elbow_bounce_rate_per_m, split=True)
     length = np.where(elbow, uniform_len(model.elbow_bounce_length_m, len(pos)),
                       uniform_len(model.bounce_length_m, len(pos)))
     alpha = rng.uniform(0, 2 * np.pi, len(pos))
@@ -374,9 +493,12 @@ def rolled_fraction(model: SlipModel, pipeline: Pipeline, s_end: np.ndarray,
                rng.uniform(lo, hi, len(pos)), "skid")
 
     # ---- deterministic places
-    if model.elbow_bounce and zones["elbow"]:
-        a = np.array([zz[0] for zz in zones["elbow"]])
-        b = np.array([zz[1] for zz in zones["elbow"]])
+    bore = pipe_bore_m(pipeline)
+    tight = [zz for zz in zones["elbow"]
+             if zz[2].radius_m < model.elbow_bounce_max_r_over_d * bore]
+    if model.elbow_bounce and tight:
+        a = np.array([zz[0] for zz in tight])
+        b = np.array([zz[1] for zz in tight])
         lo, hi = model.elbow_bounce_m
         length = rng.uniform(lo, hi, len(a))
         span = np.maximum(b - a - length, 0.0)
@@ -467,3 +589,67 @@ def rolled_fraction(model: SlipModel, pipeline: Pipeline, s_end: np.ndarray,
         frac *= 1.0 - creep
     frac[off] = 0.0
     return frac, events
+
+
+def _bend_report(seeds: range = range(1, 6)) -> list[dict]:  # pragma: no cover - docs
+    """Single 90 deg bends of 1.5 to 40 bores (and a straight) in the paper's 10 in pipe,
+    3 m of straight either side, ``PAPER`` slip, 0.5 m/s: per bend radius the bend
+    weight, the zone bounce rate, the share of samples inside the bend with raw K above
+    5 1/m, the elbow-cause events per run and the long counters' loss inside the bend
+    (means over ``seeds``)."""
+    from odoscope.host.analysis import curvature_profile
+    from odoscope.host.bends import BendParams
+    from odoscope.host.distance import distances, truth_at
+
+    from . import golden
+    from .pig import simulate_run
+    from .pipeline import Section
+
+    bore = PAPER_OD_M - 2 * PAPER_WALL_M
+    params = BendParams(min_turn_deg=0.0, max_kr=None)
+    rows = []
+    for r_over_d in (1.5, 3.0, 5.0, 10.0, 40.0, math.inf):
+        if math.isinf(r_over_d):
+            secs = (Section("straight", length_m=6.0),)
+            span, k = (1.5, 4.5), 0.0
+        else:
+            radius = r_over_d * bore
+            secs = (Section("straight", length_m=3.0),
+                    Section("elbow", angle_deg=90.0, radius_m=radius),
+                    Section("straight", length_m=3.0))
+            span, k = (3.0, 3.0 + math.pi / 2 * radius), 1.0 / radius
+        pipe = Pipeline("bend", secs, outer_diameter_m=PAPER_OD_M,
+                        wall_thickness_m=PAPER_WALL_M)
+        above, n_elbow, loss = [], [], []
+        for seed in seeds:
+            run = simulate_run(pipe, seed=seed, slip="paper")
+            rec = golden.run(run.header, run.counts, run.imu)
+            dist = distances(run.header, rec, run.truth)
+            prof = curvature_profile(run.header, dist, rec["imu_roll"], bend_params=params)
+            s = truth_at(run.truth, dist.time_s, run.truth.distance_m)
+            sel = (s > span[0]) & (s < span[1])
+            above.append(float(np.mean(prof.k[sel] > 5.0)))
+            n_elbow.append(int(np.sum(run.events.cause == CAUSES.index("elbow"))))
+            t = run.truth
+            inb = (t.distance_m > span[0]) & (t.distance_m < span[1])
+            dw = np.diff(t.wheel_distance_m, axis=0, prepend=0)
+            dc = np.diff(t.counted_distance_m, axis=0, prepend=0)
+            loss.append(float((dw - dc)[inb].sum() / dw[inb].sum()))
+        rows.append({"r_over_d": r_over_d, "k_per_m": k,
+                     "weight": float(PAPER.bend_weight(k, bore)),
+                     "bounce_rate_per_m": float(PAPER.zone_rates(k, bore)[0]),
+                     "k_above_5_pct": 100 * float(np.mean(above)),
+                     "elbow_events": float(np.mean(n_elbow)),
+                     "long_loss_pct": 100 * float(np.mean(loss))})
+    return rows
+
+
+if __name__ == "__main__":  # pragma: no cover
+    print("| R / D | K (1/m) | bend weight | zone bounces per m | samples K > 5 1/m "
+          "| elbow events per run | long-counter loss |")
+    print("| --- | --- | --- | --- | --- | --- | --- |")
+    for row in _bend_report():
+        name = "straight" if math.isinf(row["r_over_d"]) else f"{row['r_over_d']:g}"
+        print(f"| {name} | {row['k_per_m']:.3f} | {row['weight']:.2f} | "
+              f"{row['bounce_rate_per_m']:.1f} | {row['k_above_5_pct']:.1f} % | "
+              f"{row['elbow_events']:.1f} | {row['long_loss_pct']:.1f} % |")
