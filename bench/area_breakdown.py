@@ -16,6 +16,8 @@ with YoWASP Yosys ``synth_ice40 -device u`` twice:
   smaller, since flattening lets Yosys optimise across module boundaries (constants
   into submodules, outputs nobody reads); both totals are printed.
 
+``--recorder`` adds :class:`~odoscope.rtl.recorder.Recorder` on its own
+(``odoscope_recorder``, flattened, with the variants that change a module inside it).
 ``--what-if NAME`` adds a flattened run of a variant (:data:`WHAT_IFS`: a module
 replaced by a stub whose outputs are constants, or an instance's inputs tied to 0),
 for a measured saving; ``--ecp5`` adds
@@ -74,17 +76,23 @@ from yosys_run import (
 
 from odoscope.rtl.core_interface import MAX_ODOMETERS, check_int
 from odoscope.rtl.layout import session_header_struct
+from odoscope.rtl.recorder import recorder_verilog
 from odoscope.rtl.top import Top, top_verilog
 
 PROG = "area_breakdown"
 COMMAND = ".venv/bin/python bench/area_breakdown.py"
 TOP = "odoscope_top"
+RECORDER = "odoscope_recorder"
 SIZES = (3, 8)
-SYNTH = f"synth_ice40 -device u -top {TOP}"
-#: The unflattened flow (module docstring: why splitnets).
-HIER_FLOW = f"{SYNTH} -noflatten -run :map_luts; splitnets; {SYNTH} -noflatten -run map_luts:"
-FLAT_FLOW = SYNTH
-ECP5_FLOW = f"synth_ecp5 -top {TOP}"
+#: The Yosys flows, ``{top}`` the top module: unflattened (module docstring: why
+#: splitnets), flattened, and ECP5 (flattened).
+FLOWS = {
+    "hier": "synth_ice40 -device u -top {top} -noflatten -run :map_luts; splitnets; "
+            "synth_ice40 -device u -top {top} -noflatten -run map_luts:",
+    "flat": "synth_ice40 -device u -top {top}",
+    "ecp5": "synth_ecp5 -top {top}",
+}
+HIER_FLOW, FLAT_FLOW = FLOWS["hier"].format(top=TOP), FLOWS["flat"].format(top=TOP)
 #: nextpnr's device for ``--pack``: the iCEBreaker's UP5K.
 UP5K_DEVICE = ("--up5k", "--package", "sg48")
 
@@ -380,74 +388,93 @@ def breakdown_table(rows: list[Instance]) -> list[str]:
     return lines
 
 
-def _synth(stem: str, flow: str, netlist: bool = False) -> tuple[dict, float]:
-    """``flow`` on ``<stem>.v``; with ``netlist``, the JSON netlist too
-    (``<stem>.<flow name>.netlist.json``, for :func:`_pack`)."""
+def _synth(stem: str, top: str, flow: str, netlist: bool = False) -> tuple[dict, float]:
+    """The flow ``flow`` (a :data:`FLOWS` key) on ``<stem>.v`` with top module ``top``;
+    with ``netlist``, the JSON netlist too (``<stem>.<flow>.netlist.json``, for
+    :func:`_pack`)."""
     t = time.perf_counter()
-    run = f"{stem}.{_flow_name(flow)}"
+    run = f"{stem}.{flow}"
     write = f"; write_json {run}.netlist.json" if netlist else ""
-    stat = run_stat(f"read_verilog -sv {stem}.v; {flow}{write}", run)
+    stat = run_stat(f"read_verilog -sv {stem}.v; {FLOWS[flow].format(top=top)}{write}", run)
     return stat, time.perf_counter() - t
 
 
-def _pack(stem: str, flow: str) -> int:
-    """Logic cells (``ICESTORM_LC``) of the netlist :func:`_synth` wrote, packed for the
-    UP5K by nextpnr without placement."""
-    run = f"{stem}.{_flow_name(flow)}"
-    return ice40_pack(f"{run}.netlist.json", run, UP5K_DEVICE)["ICESTORM_LC"]["used"]
+def _pack(stem: str, flow: str) -> dict[str, int]:
+    """Logic cells (``ICESTORM_LC``: key ``used``) of the netlist :func:`_synth` wrote,
+    packed for the UP5K by nextpnr without placement, and how they are used
+    (:data:`yosys_run.PACKING` keys)."""
+    run = f"{stem}.{flow}"
+    u = ice40_pack(f"{run}.netlist.json", run, UP5K_DEVICE)
+    return {"used": u["ICESTORM_LC"]["used"], **u["packing"]}
 
 
-def _flow_name(flow: str) -> str:
-    return {HIER_FLOW: "hier", FLAT_FLOW: "flat", ECP5_FLOW: "ecp5"}[flow]
+def _in_recorder(w: WhatIf) -> WhatIf | None:
+    """``w`` for the recorder on its own (``odoscope_recorder``), if it changes a module
+    inside the top's recorder; None otherwise."""
+    inside = f"{TOP}.recorder."
+    if w.ports or not w.module.startswith(inside):
+        return None
+    return WhatIf(w.label, f"{RECORDER}.{w.module[len(inside):]}", w.outputs)
 
 
-def analyse(n: int, what_ifs: list[str], ecp5: bool, log=print, pack: bool = False) -> dict:
-    """Every run for ``Top(n)``: the JSON entry of that design (see :func:`main`)."""
-    stem = f"area_top_{n}"
+def analyse(n: int, what_ifs: list[str], ecp5: bool, log=print, pack: bool = False,
+            recorder: bool = False) -> dict:
+    """Every run for ``Top(n)`` (with ``recorder``: for ``Recorder(n)``, flattened only,
+    and only the variants that change a module inside it): the JSON entry of that
+    design (see :func:`main`)."""
+    kind = "Recorder" if recorder else "Top"
+    top = RECORDER if recorder else TOP
+    stem = f"area_{'recorder' if recorder else 'top'}_{n}"
     BUILD.mkdir(parents=True, exist_ok=True)
-    text, _ = top_verilog(n)
+    text, _ = recorder_verilog(n) if recorder else top_verilog(n)
     (BUILD / f"{stem}.v").write_text(text)
-    blocks = classes(Top(n))
-    entry: dict = {"top": f"Top({n})", "verilog": f"build/bench/{stem}.v", "seconds": {}}
+    name = f"{kind}({n})"
+    entry: dict = {"top": name, "verilog": f"build/bench/{stem}.v", "seconds": {}}
 
-    log(f"{PROG}: Top({n}) unflattened ...")
-    stat, entry["seconds"]["hier"] = _synth(stem, HIER_FLOW)
-    rows = instances(stat, TOP, blocks)
-    entry["instances"] = [{"path": r.path, "depth": r.depth, "module": r.module,
-                           "block": r.block, "own": asdict(r.own),
-                           "subtree": asdict(r.subtree)} for r in rows]
-    entry["unflattened"] = asdict(rows[0].subtree)
-    check = ice40_cells(design_cells(stat))
-    if (check.lut4, check.dff) != (rows[0].subtree.lut4, rows[0].subtree.dff):
-        raise YosysError(f"the instance tree of Top({n}) sums to {rows[0].subtree}, the "
-                         f"stat totals are {check}")
+    if not recorder:
+        log(f"{PROG}: {name} unflattened ...")
+        stat, entry["seconds"]["hier"] = _synth(stem, top, "hier")
+        rows = instances(stat, top, classes(Top(n)))
+        entry["instances"] = [{"path": r.path, "depth": r.depth, "module": r.module,
+                               "block": r.block, "own": asdict(r.own),
+                               "subtree": asdict(r.subtree)} for r in rows]
+        entry["unflattened"] = asdict(rows[0].subtree)
+        check = ice40_cells(design_cells(stat))
+        if (check.lut4, check.dff) != (rows[0].subtree.lut4, rows[0].subtree.dff):
+            raise YosysError(f"the instance tree of {name} sums to {rows[0].subtree}, the "
+                             f"stat totals are {check}")
 
-    log(f"{PROG}: Top({n}) flattened ...")
-    stat, entry["seconds"]["flat"] = _synth(stem, FLAT_FLOW, pack)
+    log(f"{PROG}: {name} flattened ...")
+    stat, entry["seconds"]["flat"] = _synth(stem, top, "flat", pack)
     entry["flattened"] = asdict(ice40_cells(design_cells(stat)))
     entry["logic_cells"] = {}
     if pack:
-        log(f"{PROG}: Top({n}) nextpnr-ice40 --pack-only ...")
-        entry["logic_cells"]["flattened"] = _pack(stem, FLAT_FLOW)
+        log(f"{PROG}: {name} nextpnr-ice40 --pack-only ...")
+        entry["logic_cells"]["flattened"] = _pack(stem, "flat")
 
     entry["what_if"] = {}
-    for name in what_ifs:
-        parts = [WHAT_IFS[part] for part in name.split("+")]
-        variant = f"{stem}_{name.replace('+', '_')}"
+    for what in what_ifs:
+        parts = [WHAT_IFS[part] for part in what.split("+")]
+        if recorder:
+            mapped = [_in_recorder(w) for w in parts]
+            if any(w is None for w in mapped):
+                continue
+            parts = mapped
+        variant = f"{stem}_{what.replace('+', '_')}"
         changed = text
         for w in parts:
             changed = w.apply(changed)
         (BUILD / f"{variant}.v").write_text(changed)
-        log(f"{PROG}: Top({n}) {name} (flattened) ...")
-        stat, seconds = _synth(variant, FLAT_FLOW, pack)
-        entry["seconds"][name] = seconds
-        entry["what_if"][name] = {"label": "; ".join(w.label for w in parts),
+        log(f"{PROG}: {name} {what} (flattened) ...")
+        stat, seconds = _synth(variant, top, "flat", pack)
+        entry["seconds"][what] = seconds
+        entry["what_if"][what] = {"label": "; ".join(w.label for w in parts),
                                   "cells": asdict(ice40_cells(design_cells(stat)))}
         if pack:
-            entry["logic_cells"][name] = _pack(variant, FLAT_FLOW)
+            entry["logic_cells"][what] = _pack(variant, "flat")
     if ecp5:
-        log(f"{PROG}: Top({n}) synth_ecp5 (flattened) ...")
-        stat, entry["seconds"]["ecp5"] = _synth(stem, ECP5_FLOW)
+        log(f"{PROG}: {name} synth_ecp5 (flattened) ...")
+        stat, entry["seconds"]["ecp5"] = _synth(stem, top, "ecp5")
         e = ecp5_of(CellCost(design_cells(stat), 0.0))
         entry["ecp5"] = {**asdict(e), "luts": e.luts + LUTS_PER_DPR16X4 * e.lutram}
     return entry
@@ -456,9 +483,9 @@ def analyse(n: int, what_ifs: list[str], ecp5: bool, log=print, pack: bool = Fal
 def report(header: str, entries: list[dict]) -> list[str]:
     """The markdown report of :func:`analyse`'s entries."""
     out = [header,
-           f"Flow: Amaranth Verilog of `Top(n)` (default options), `{FLAT_FLOW}` "
-           f"(flattened) and, for the breakdown, the same without flattening "
-           f"(`{HIER_FLOW}`); cells from `stat -json`, before place and route.",
+           f"Flow: Amaranth Verilog of `Top(n)` (`Recorder(n)`: `{RECORDER}`; default "
+           f"options), `{FLAT_FLOW}` (flattened) and, for the breakdown, the same without "
+           f"flattening (`{HIER_FLOW}`); cells from `stat -json`, before place and route.",
            "",
            "| design | flow | LUT4 | DFF | SB_CARRY | SB_RAM40_4K | LUT4 of UP5K (5280) | "
            "DFF of UP5K (5280) | logic cells packed (of 5280) |",
@@ -466,10 +493,12 @@ def report(header: str, entries: list[dict]) -> list[str]:
 
     def lc(e: dict, key: str) -> str:
         n = e.get("logic_cells", {}).get(key)
-        return "-" if n is None else f"{n} ({_pct(n, UP5K['lut4'])})"
+        return "-" if n is None else f"{n['used']} ({_pct(n['used'], UP5K['lut4'])})"
 
     for e in entries:
         for flow, key in (("unflattened", "unflattened"), ("flattened", "flattened")):
+            if key not in e:
+                continue
             c = Ice40Cells(**e[key])
             out.append(f"| {e['top']} | {flow} | {_cells_row(c)} | "
                        f"{_pct(c.lut4, UP5K['lut4'])} | {_pct(c.dff, UP5K['ff'])} | "
@@ -481,21 +510,39 @@ def report(header: str, entries: list[dict]) -> list[str]:
                        f"{lc(e, name)} |")
     out.append("")
     for e in entries:
-        u, f = Ice40Cells(**e["unflattened"]), Ice40Cells(**e["flattened"])
-        out.append(f"{e['top']}: flattening saves {u.lut4 - f.lut4} LUT4 and {u.dff - f.dff} "
-                   f"flip-flops (optimisation across module boundaries).")
+        f = Ice40Cells(**e["flattened"])
+        if "unflattened" in e:
+            u = Ice40Cells(**e["unflattened"])
+            out.append(f"{e['top']}: flattening saves {u.lut4 - f.lut4} LUT4 and "
+                       f"{u.dff - f.dff} flip-flops (optimisation across module boundaries).")
         for name, w in e["what_if"].items():
             c = Ice40Cells(**w["cells"])
             out.append(f"{e['top']} {name}: {f.lut4 - c.lut4} LUT4, {f.dff - c.dff} "
                        f"flip-flops and {f.ram - c.ram} SB_RAM40_4K fewer than the "
-                       f"flattened top.")
+                       f"flattened {e['top']}.")
         if "ecp5" in e:
             x = e["ecp5"]
-            out.append(f"{e['top']} `{ECP5_FLOW}` (flattened): {x['lut4']} LUT4, {x['ccu2c']} "
+            flow = FLOWS["ecp5"].format(top=RECORDER if "instances" not in e else TOP)
+            out.append(f"{e['top']} `{flow}` (flattened): {x['lut4']} LUT4, {x['ccu2c']} "
                        f"CCU2C, {x['luts']} LUT positions (LUT4 + 2 CCU2C + "
                        f"{LUTS_PER_DPR16X4} per TRELLIS_DPR16X4), {x['ff']} TRELLIS_FF, "
                        f"{x['ram']} DP16KD, {x['lutram']} TRELLIS_DPR16X4.")
+    packed = [(e, k, v) for e in entries for k, v in e.get("logic_cells", {}).items()]
+    if packed:
+        out += ["", "How nextpnr-ice40 packs the flattened netlists into UP5K logic cells "
+                    "(`--pack-only`, before placement):", "",
+                "| design | logic cells | LUT4 only | LUT4 + DFF | DFF only | carry only | "
+                "LUT4 merged into a carry cell | cells to legalise carry chains |",
+                "| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: |"]
+        for e, key, v in packed:
+            what = "" if key == "flattened" else f" {key}"
+            out.append(f"| {e['top']}{what} | {v['used']} | "
+                       + " | ".join(str(v.get(k, "-")) for k in (
+                           "lut4_only", "lut4_dff", "dff_only", "carry_only",
+                           "lut4_into_carry", "chain_legalise")) + " |")
     for e in entries:
+        if "instances" not in e:
+            continue
         out += ["", f"{e['top']}, unflattened, by instance (subtree: the instance and "
                     f"everything below it; own: its own logic only; the shares are of "
                     f"the unflattened total and of the UP5K's 5280 cells):", ""]
@@ -517,6 +564,9 @@ def main(argv: list[str] | None = None) -> int:
                    help="variants to measure, flattened (NAME+NAME: both at once): "
                    + "; ".join(f"{k}: {w.label}" for k, w in WHAT_IFS.items()))
     p.add_argument("--ecp5", action="store_true", help="also the flattened synth_ecp5")
+    p.add_argument("--recorder", action="store_true",
+                   help="also Recorder(N) on its own (odoscope_recorder: sampling core, page "
+                        "writer, NAND controller), flattened, with the variants inside it")
     p.add_argument("--pack", action="store_true",
                    help="also the logic cells of each flattened netlist, packed for the "
                         "UP5K (SG48) by nextpnr-ice40 --pack-only")
@@ -536,9 +586,10 @@ def main(argv: list[str] | None = None) -> int:
     where = machine()
     try:
         version = yosys_version()
-        entries = [analyse(n, args.what_if, args.ecp5,
-                           lambda s: print(s, file=sys.stderr, flush=True), args.pack)
-                   for n in args.odometers]
+        log = lambda s: print(s, file=sys.stderr, flush=True)  # noqa: E731
+        entries = [analyse(n, args.what_if, args.ecp5, log, args.pack, recorder)
+                   for n in args.odometers
+                   for recorder in ((False, True) if args.recorder else (False,))]
     except YosysError as e:
         raise SystemExit(f"{PROG}: {e}") from None
     given = argv if argv is not None else sys.argv[1:]
@@ -549,7 +600,7 @@ def main(argv: list[str] | None = None) -> int:
         args.json.parent.mkdir(parents=True, exist_ok=True)
         args.json.write_text(json.dumps({
             "date": date, "machine": where, "yosys": version, "command": command,
-            "flows": {"unflattened": HIER_FLOW, "flattened": FLAT_FLOW, "ecp5": ECP5_FLOW},
+            "flows": FLOWS,
             "up5k": UP5K, "designs": entries,
         }, indent=2) + "\n")
     return 0

@@ -238,3 +238,32 @@ def test_unknown_what_if() -> None:
     assert str(e.value) == ("area_breakdown: --what-if: no variant nothing (one of "
                             "no_bch_decoder, status_counters_tied, header_floats_tied, or "
                             "several joined by +)")
+
+
+def _cells_dict(lut4: int, dff: int) -> dict:
+    return {"lut4": lut4, "dff": dff, "carry": 0, "ram": 1, "other": {}}
+
+
+def test_report_of_a_top_and_a_recorder() -> None:
+    pack = {"used": 2640, "lut4_only": 1, "lut4_dff": 2, "dff_only": 3, "carry_only": 4,
+            "lut4_into_carry": 5, "chain_legalise": 6}
+    top = {"top": "Top(3)", "seconds": {"hier": 1.0}, "unflattened": _cells_dict(110, 20),
+           "flattened": _cells_dict(100, 20), "logic_cells": {"flattened": pack},
+           "what_if": {"w": {"label": "without w", "cells": _cells_dict(60, 5)}},
+           "instances": [{"path": "", "depth": 0, "module": "odoscope_top", "block": "b",
+                          "own": _cells_dict(110, 20), "subtree": _cells_dict(110, 20)}]}
+    rec = {"top": "Recorder(3)", "seconds": {}, "flattened": _cells_dict(50, 10),
+           "logic_cells": {}, "what_if": {}}
+    lines = ab.report("header", [top, rec])
+    assert lines[0] == "header"
+    assert "| Top(3) | unflattened | 110 | 20 | 0 | 1 | 2.1 % | 0.4 % | - |" in lines
+    assert "| Top(3) | flattened | 100 | 20 | 0 | 1 | 1.9 % | 0.4 % | 2640 (50.0 %) |" in lines
+    assert "| Top(3) without w | flattened | 60 | 5 | 0 | 1 | 1.1 % | 0.1 % | - |" in lines
+    assert "| Recorder(3) | flattened | 50 | 10 | 0 | 1 | 0.9 % | 0.2 % | - |" in lines
+    assert "Top(3): flattening saves 10 LUT4 and 0 flip-flops (optimisation across module " \
+           "boundaries)." in lines
+    assert "Top(3) w: 40 LUT4, 15 flip-flops and 0 SB_RAM40_4K fewer than the flattened " \
+           "Top(3)." in lines
+    assert "| Top(3) | 2640 | 1 | 2 | 3 | 4 | 5 | 6 |" in lines
+    assert not any(line.startswith("Recorder(3): flattening") for line in lines)
+    assert sum(line.startswith("| odoscope_top |") for line in lines) == 1

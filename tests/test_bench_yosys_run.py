@@ -87,6 +87,8 @@ def test_ice40_pack_counts_logic_cells(build: Path) -> None:
     # each AND shares its cell with its flip-flop; the 8 register bits take one each;
     # one more drives the constant net (nextpnr's "Packing constants")
     assert used["ICESTORM_LC"] == {"available": 5280, "used": 2 + 8 + 1}
+    assert used["packing"] == {"lut4_only": 0, "lut4_dff": 2, "dff_only": 8, "carry_only": 0,
+                               "lut4_into_carry": 0, "chain_legalise": 0}
     assert (build / "hier.nextpnr.log").exists()
 
 
