@@ -176,6 +176,8 @@ def test_simulated_lap_without_slip_is_within_quantisation(n):
     bound = 2 * quantum * np.arange(1, rd.n_samples + 1)
     assert np.all(np.abs(err.error_m) < bound)
     assert abs(err.error_m[-1]) < 4 * quantum
+    # the start from rest is slow, yet nothing is bridged without slip
+    assert not robust_distance(run.header, rec, bridge_speed_ratio=0.5).bridged.any()
     # against the CntS the same run gives (the bend bias of the fastest wheel)
     ref = distances(run.header, rec, run.truth).errors
     assert err.cnts_error_pct == ref.cnts_error_pct
@@ -221,3 +223,15 @@ def test_bridging_restores_a_sample_where_every_wheel_slipped():
     # capped: a stop is not bridged
     capped = robust_distance(h, rec, bridge_speed_ratio=0.5, max_bridge_m=0.03)
     assert not capped.bridged.any()
+
+
+def test_a_fit_beyond_the_physical_limit_is_never_trusted():
+    # four wheels consistent with K r = 0.8 (no pipe bend is that tight): the fit is
+    # exact, yet the sample must be marked and carried, never fitted with confidence 1
+    n = 4
+    d, _, _, _ = course(n, [0.0], straight=30)
+    d[12] = SD * (1 - 0.8 * np.cos(angles(n)))
+    fit = fit_samples(d, angles(n), CPM)
+    assert fit.limit_hit[12] and fit.carried[12]
+    assert fit.confidence[12] <= 0.5
+    assert not fit.limit_hit[np.arange(len(d)) != 12].any()
