@@ -140,6 +140,21 @@ def test_bend_weights_cover_the_zone_with_its_margin_in_any_order():
     assert bend_weights(PAPER, pipe, s.reshape(2, 4)).shape == (2, 4)
 
 
+def test_overlapping_zones_take_the_tighter_bend():
+    m = PAPER.elbow_margin_m
+    for bends in (((1.5, 45.0), (3.0, 45.0)), ((3.0, 45.0), (1.5, 45.0))):
+        secs = (Section("straight", length_m=1.0),
+                Section("elbow", angle_deg=45.0, radius_m=bends[0][0] * BORE),
+                Section("straight", length_m=m / 2),
+                Section("elbow", angle_deg=45.0, radius_m=bends[1][0] * BORE),
+                Section("straight", length_m=1.0))
+        pipe = Pipeline("s-bend", secs, outer_diameter_m=PAPER_OD_M,
+                        wall_thickness_m=PAPER_WALL_M)
+        (_, _, _, b1), (_, _, a2, _) = pipe.elbows
+        gap = np.linspace(b1, a2, 20)
+        assert np.all(bend_weights(PAPER, pipe, gap) == 1.0)
+
+
 def test_a_pipeline_without_a_diameter_is_taken_as_the_paper_bore():
     pipe = Pipeline("bare", (Section("straight", length_m=1.0),))
     assert pipe_bore_m(pipe) == BORE
