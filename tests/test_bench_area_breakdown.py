@@ -99,8 +99,8 @@ def test_instances_of_amaranth_names(tmp_path: Path) -> None:
 
 def test_stub_replaces_a_module_by_constants(tmp_path: Path) -> None:
     text = verilog.convert(Outer(), name="outer", emit_src=False)
-    for value in (0, 1):
-        (tmp_path / "stub.v").write_text(ab.stub_module(text, "outer.inner", {"o": value}))
+    for value, given in ((0, {}), (1, {"o": 1})):  # outputs not given are 0
+        (tmp_path / "stub.v").write_text(ab.stub_module(text, "outer.inner", given))
         stat = yosys_run.run_stat("read_verilog -sv stub.v; synth_ice40 -top outer", "stub",
                                   tmp_path)
         # the AND and its flip-flop are gone, the 8-bit register stays
