@@ -244,7 +244,7 @@ def simulate_run(
     # ---- slip and counts
     roll_end = roll_at(s_end)
     frac, events = slip_mod.rolled_fraction(model, pipeline, s_end, roll_end, angles,
-                                            rng_slip, laps=laps)
+                                            rng_slip, laps=laps, speed_mps=speed_mps)
     dc = dw * frac
     wheel = np.cumsum(dw, axis=0)
     counted = np.cumsum(dc, axis=0)
