@@ -26,7 +26,9 @@ start) in, arrays out. On a closed pipeline ``s`` wraps modulo the length (lap a
 lap); on an open one, ``s`` outside ``[0, length]`` is an error.
 
 Pipelines load from JSON (schema in ``docs/simulator.md``) with :func:`load_pipeline`,
-which also knows the built-in circuits by name (``paper-test-circuit``). Every mistake
+which also knows the built-in circuits by name (``paper-test-circuit``) and makes random
+open lines from ``random:SEED`` or ``random:SEED:LENGTH_M``
+(:mod:`odoscope.sim.random_pipeline`). Every mistake
 in a pipeline file raises :class:`PipelineError` (a ``ValueError``) with a one-line
 message naming the file and the offending entry.
 """
@@ -564,12 +566,19 @@ def _parse(d: Any, source: str) -> Pipeline:
 
 
 def load_pipeline(name_or_path: str | Path) -> Pipeline:
-    """A built-in pipeline by name (see :data:`BUILTIN`) or a pipeline JSON file.
+    """A built-in pipeline by name (see :data:`BUILTIN`), a random open line
+    (``random:SEED`` or ``random:SEED:LENGTH_M``, see
+    :func:`odoscope.sim.random_pipeline.random_pipeline`) or a pipeline JSON file.
 
     Raises :class:`PipelineError` (a ``ValueError``) with a one-line message for an
-    unknown name, a missing or unreadable file, invalid JSON or an invalid pipeline.
+    unknown name, a bad random spec, a missing or unreadable file, invalid JSON or an
+    invalid pipeline.
     """
     key = str(name_or_path)
+    if key.startswith("random:"):
+        from .random_pipeline import from_spec
+
+        return from_spec(key)
     if key in BUILTIN:
         path = CIRCUITS_DIR / f"{key}.json"
     else:
