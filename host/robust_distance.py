@@ -422,3 +422,50 @@ def robust_distance(
         ds_m=ds, distance_m=np.cumsum(ds), k=fit.kr / header.odometer_radius_m,
         phi=fit.phi, confidence=confidence, rejected=rejected, carried=fit.carried,
         limit_hit=fit.limit_hit, bridged=bridged, used=used, dist=dist)
+
+
+def _main(argv: list[str] | None = None) -> None:  # pragma: no cover - docs/analysis.md
+    """Errors of the robust distance next to CntS and the best CntL on simulated runs of
+    the paper's circuit (the table of docs/analysis.md)."""
+    import argparse
+
+    from odoscope.sim import golden
+    from odoscope.sim.pig import simulate_run
+    from odoscope.sim.slip import PAPER, SlipModel
+
+    ap = argparse.ArgumentParser(description=_main.__doc__)
+    ap.add_argument("--laps", type=int, default=10)
+    ap.add_argument("--seeds", default="1,2,3,4,5", help="comma-separated seeds")
+    ap.add_argument("--slip", default="paper,none,creep",
+                    help="comma-separated: paper, none, creep (the paper preset's creep "
+                         "alone)")
+    ap.add_argument("--odometers", default="3,4,8", help="comma-separated N")
+    ap.add_argument("--bridge", type=float, default=0.5,
+                    help="bridge_speed_ratio of the second column")
+    ap.add_argument("--window", type=int, default=15, help="window of the reference")
+    a = ap.parse_args(argv)
+    creep = SlipModel(name="creep", creep=PAPER.creep, creep_spread=PAPER.creep_spread,
+                      creep_wavelength_m=PAPER.creep_wavelength_m)
+    print("| slip | N | robust % | robust, bridged % | CntS % | best CntL % |")
+    print("| --- | --- | --- | --- | --- | --- |")
+    for slip in a.slip.split(","):
+        for n in (int(x) for x in a.odometers.split(",")):
+            rows = []
+            for seed in (int(x) for x in a.seeds.split(",")):
+                run = simulate_run("paper-test-circuit", laps=a.laps, seed=seed,
+                                   slip=creep if slip == "creep" else slip, n_odometers=n)
+                rec = golden.run(run.header, run.counts, run.imu)
+                plain = robust_distance(run.header, rec, window=a.window)
+                bridged = robust_distance(run.header, rec, window=a.window,
+                                          bridge_speed_ratio=a.bridge)
+                e, eb = plain.errors(run.truth), bridged.errors(run.truth)
+                best = float(plain.dist.cntl_total_m[plain.used].max())
+                rows.append((e.error_pct, eb.error_pct, e.cnts_error_pct,
+                             100.0 * (best - e.truth_total_m) / e.truth_total_m))
+            r = np.array(rows)
+            cells = [f"{c.mean():+.3f} ({c.min():+.3f} .. {c.max():+.3f})" for c in r.T]
+            print(f"| {slip} | {n} | " + " | ".join(cells) + " |", flush=True)
+
+
+if __name__ == "__main__":  # pragma: no cover
+    _main()
