@@ -11,6 +11,8 @@ import math
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from odoscope.host.cli import main
 from odoscope.host.truth import Truth, truth_path_for
@@ -252,6 +254,29 @@ def test_bad_specs_give_one_line_errors(spec, message):
         load_pipeline(spec)
     assert str(info.value) == message
     assert isinstance(info.value, ValueError) and info.value.__cause__ is None
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.one_of(
+    st.text(alphabet="0123456789:.-+eE infa_x", max_size=14),
+    st.integers(-10**6, 10**6).map(str),
+    st.builds(lambda s, m: f"{s}:{m}", st.integers(-10**6, 10**6),
+              st.one_of(st.integers(-100, 10**6), st.floats(allow_nan=True,
+                                                          allow_infinity=True)))))
+def test_spec_parser_takes_good_specs_and_refuses_the_rest(body):
+    """Any text after ``random:``: either a valid (seed, length) whose canonical name
+    parses back to the same values, or a one-line PipelineError naming the spec."""
+    spec = "random:" + body
+    try:
+        seed, length = parse_spec(spec)
+    except PipelineError as e:
+        assert str(e).startswith(spec + ": ") and "\n" not in str(e)
+        return
+    parts = body.split(":")
+    assert len(parts) in (1, 2) and parts[0].isdigit() and seed == int(parts[0])
+    assert 40.0 <= length <= 100_000.0 and math.isfinite(length)
+    assert length == (float(parts[1]) if len(parts) == 2 else 300.0)
+    assert parse_spec(spec_name(seed, length)) == (seed, length)
 
 
 def test_a_run_through_a_short_random_line():
