@@ -88,6 +88,25 @@ def test_length_is_the_asked_length(length):
     assert len(p.elbows) >= 1
 
 
+@pytest.mark.parametrize(("nps", "od_in", "wall_in"), [(4, 4.5, 0.237), (24, 24.0, 0.688)])
+def test_other_pipe_sizes(nps, od_in, wall_in):
+    p = random_pipeline(2, 200.0, nps=nps)
+    assert p.outer_diameter_m == pytest.approx(od_in * 0.0254, abs=1e-5)
+    assert p.wall_thickness_m == pytest.approx(wall_in * 0.0254, abs=1e-5)
+    table = bend_table(p)
+    assert nominal_diameter_m(p.outer_diameter_m) == pytest.approx(nps * 0.0254)
+    assert all(b.radius_d == pytest.approx(b.radius_m / (nps * 0.0254), abs=1e-6)
+               for b in table)
+    assert all(f.size_in <= 0.6 * nps for f in p.features if f.kind == "branch")
+    # the same seed draws the same bends, scaled by the size (until the end of the line,
+    # where the bends' lengths decide whether one more fits)
+    ten = bend_table(random_pipeline(2, 200.0))
+    n = min(len(table), len(ten)) - 1
+    assert n >= 3
+    assert [(b.kind, b.angle_deg, b.radius_d) for b in table[:n]] == \
+        [(b.kind, b.angle_deg, b.radius_d) for b in ten[:n]]
+
+
 def test_every_kind_appears_over_a_few_seeds(lines):
     tables = [bend_table(p) for p in lines.values()]
     bends = [b for t in tables for b in t]
