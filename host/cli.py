@@ -61,17 +61,18 @@ def _progress_bar(enabled: bool) -> tuple[Callable[[str, float], None], Callable
 # --------------------------------------------------------------------------- simulate
 
 
-def simulate(circuit: str, laps: int, odometers: int, slip: str, seed: int,
+def simulate(circuit: str, laps: int | None, odometers: int, slip: str, seed: int,
              sampling_mm: float, engine: str, output: Path, quiet: bool = False,
              nand_blocks: int = 4096, download: bool = False) -> dict:
     """Simulate a run, record it with ``engine``, write ``output`` and its truth file.
     ``engine`` "rtl": the gateware in Verilator at its scaled clock writes a NAND chip of
     ``nand_blocks`` blocks ("rtl-icarus": in Icarus Verilog, through cocotb); ``output``
     is the chip's raw dump, or with ``download`` the image the host client downloads
-    from it over the simulated command line. Returns a summary dict."""
+    from it over the simulated command line. ``laps`` None: 10 on a closed circuit, 1 on
+    an open line. Returns a summary dict."""
     if engine not in ENGINES:
         raise UserError(f"unknown engine {engine!r} (available: {', '.join(ENGINES)})")
-    if laps < 1:
+    if laps is not None and laps < 1:
         raise UserError(f"--laps must be at least 1, not {laps}")
     if not 1 <= odometers <= 16:
         raise UserError(f"--odometers must be in 1..16, not {odometers}")
@@ -84,6 +85,8 @@ def simulate(circuit: str, laps: int, odometers: int, slip: str, seed: int,
     from odoscope.sim.pipeline import load_pipeline
 
     pipeline = load_pipeline(circuit)
+    if laps is None:
+        laps = 10 if pipeline.closed else 1
     t0 = time.perf_counter()
     clock = {}
     if engine != "model":
@@ -496,9 +499,11 @@ def _parser() -> argparse.ArgumentParser:
 
     s = sub.add_parser("simulate", help="simulate a PIG run and record it to an image")
     s.add_argument("--circuit", default="paper-test-circuit",
-                   help="built-in pipeline name or a pipeline JSON file "
+                   help="built-in pipeline name (paper-test-circuit), random:SEED[:LENGTH_M] "
+                        "(a random open line, docs/simulator.md) or a pipeline JSON file "
                         "(default: paper-test-circuit)")
-    s.add_argument("--laps", type=int, default=10)
+    s.add_argument("--laps", type=int, default=None,
+                   help="laps of a closed circuit (default 10; an open line: 1)")
     s.add_argument("--odometers", type=int, default=3)
     s.add_argument("--slip", default="paper", help="slip preset: paper or none")
     s.add_argument("--seed", type=int, default=1)

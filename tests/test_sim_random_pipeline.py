@@ -318,9 +318,10 @@ def test_a_run_through_a_short_random_line():
         simulate_run(pipe, laps=2)
 
 
-def test_cli_simulates_a_random_line(tmp_path, capsys):
+@pytest.mark.parametrize("laps", [["--laps", "1"], []])  # an open line: 1 lap by default
+def test_cli_simulates_a_random_line(tmp_path, capsys, laps):
     img = tmp_path / "r.img"
-    assert main(["simulate", "--circuit", "random:7:40", "--laps", "1", "-o", str(img)]) == 0
+    assert main(["simulate", "--circuit", "random:7:40", *laps, "-o", str(img)]) == 0
     assert capsys.readouterr().out.startswith(f"wrote {img}: ")
     truth = Truth.load(truth_path_for(img))
     assert truth.meta["circuit"] == "random:7:40"
@@ -334,7 +335,7 @@ def test_cli_simulates_a_random_line(tmp_path, capsys):
      "(random:SEED or random:SEED:LENGTH_M)\n"),
     (["--circuit", "random:7:5", "--laps", "1"],
      "odoscope: error: random:7:5: LENGTH_M must be in 40..100000 m, not 5\n"),
-    (["--circuit", "random:7:40"],
+    (["--circuit", "random:7:40", "--laps", "10"],
      "odoscope: error: pipeline 'random:7:40' is open: laps must be 1, not 10\n"),
 ])
 def test_cli_bad_random_specs(tmp_path, capsys, argv, message):
