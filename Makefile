@@ -33,7 +33,7 @@ simulators:
 # are skipped with that reason; any other missing simulator fails its tests.
 test: $(STAMP) simulators
 	ODOSCOPE_UNINSTALLABLE="$$(command -v iverilog >/dev/null 2>&1 || echo icarus)" \
-	  $(PY) -m pytest -n $(JOBS) -q
+	  $(PY) -m pytest -n $(JOBS) --dist worksteal -q
 
 # Generation options of odoscope_top (docs/top.md, "Generating the Verilog"), e.g.
 # make verilog VERILOG_OPTIONS="--clock-hz 48000000 --autostart". Not --top, --odometers
