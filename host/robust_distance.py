@@ -19,15 +19,19 @@ are suspect:
    near, see :func:`odoscope.host.bends.plausible`), the wheel reading furthest below
    (in units of its tau) is dropped, down to three wheels.
 2. **Reference curvature**: the centred running median, over ``window`` samples, of the
-   fitted ``w = (c1, c2) / c0 = -K r (cos phi, sin phi)`` of the samples fitted without
-   a limit hit. Curvature changes slowly except at bend ends, where the median keeps
-   the step.
+   fitted ``w = (c1, c2) / c0 = -K r (cos phi, sin phi)`` of the samples fitted within
+   the limit on all wheels or on more than half of them (fewer wheels may fit a wrong
+   curvature exactly: two rolling, the others partly lifted). Curvature changes slowly
+   except at bend ends, where the median keeps the step. Beside it, the medians of the
+   window ending and of the window starting at the sample (the two sides of a bend end).
 3. **Carried model**: a sample fitted on three wheels (no redundancy left, always so at
-   N = 3) whose ``K r`` exceeds ``max_kr`` or whose ``w`` is further than
-   ``kr_tolerance`` from the reference is re-estimated with K and phi carried from the
-   reference: each enabled wheel gives ``s0_i = d_i / (1 + w_ref . (cos theta_i,
-   sin theta_i))``, which slip can only lower; the wheels within tau of the largest
-   ``s0_i`` are kept and averaged, the others rejected.
+   N = 3) or with wheels dropped, whose ``K r`` exceeds ``max_kr`` or whose ``w`` is
+   further than ``kr_tolerance`` from the centred reference, is re-estimated with K and
+   phi carried from a reference: each enabled wheel gives ``s0_i = d_i / (1 + w_ref .
+   (cos theta_i, sin theta_i))``, which slip can only lower; the wheels within tau of
+   the largest ``s0_i`` are kept and averaged, the others rejected. The centred
+   reference is used unless, with N > 3, a side's makes more wheels agree, and at least
+   three.
 
 Per-sample confidence in [0, 1]: ``(kept wheels / enabled wheels) / (1 + (rms / tau)^2)``
 for fitted samples (``rms`` the kept wheels' residual, for three wheels the deviation of
@@ -204,15 +208,23 @@ def fit_samples(
     n_active = active.sum(axis=1)
 
     # ---- 2. reference curvature from the samples fitted within the limit
-    clean = moved & ~over
-    w_ref = np.column_stack([running_median(np.where(clean, w[:, j], np.nan), win)
-                             for j in (0, 1)])
-    no_ref = ~np.isfinite(w_ref[:, 0])
-    w_ref[no_ref] = 0.0
+    # a sample that lost most of its wheels may fit a wrong curvature exactly
+    clean = moved & ~over & ((n_active > n / 2) | (n_active == n))
+    med = np.column_stack([running_median(np.where(clean, w[:, j], np.nan), win)
+                           for j in (0, 1)])
+    # the centred median and its two halves' (the window ending and the window starting
+    # at the sample): near a bend end the side of the sample carries the curvature
+    h = win // 2
+    pad = np.full((h, 2), np.nan)
+    refs = [med, np.vstack([pad, med[: m - h]])[:m], np.vstack([med[h:], pad])[-m:]]
+    known = np.stack([np.isfinite(r[:, 0]) for r in refs])  # (3, M)
+    no_ref = ~known.any(axis=0)
 
-    # ---- 3. carried model for three-wheel fits off the limit or off the reference
-    dev = np.hypot(w[:, 0] - w_ref[:, 0], w[:, 1] - w_ref[:, 1])
-    carried = moved & (n_active <= 3) & (over | ~(dev <= kt))
+    # ---- 3. carried model for fits off the limit or off the centred reference
+    ref0 = np.where(known[0][:, None], med, 0.0)  # straight assumed without any
+    dev = np.hypot(w[:, 0] - ref0[:, 0], w[:, 1] - ref0[:, 1])
+    checked = (n_active <= 3) | (n_active < n)  # no redundancy left, or wheels dropped
+    carried = moved & checked & (over | ~(dev <= kt))
     s0 = np.where(moved, c[:, 0], 0.0)
     rejected = (active == 0) & moved[:, None]
     confidence = np.zeros(m)
@@ -222,14 +234,24 @@ def fit_samples(
     confidence[fitted] = (n_active[fitted] / n) / (1.0 + spread[fitted] ** 2)
     if carried.any():
         rows = np.flatnonzero(carried)
-        p = 1.0 + w_ref[rows] @ g[:, 1:].T  # (R, N) predicted ratio of each wheel
-        est = x[rows] / p
-        top = est.max(axis=1)
-        keep = est >= top[:, None] - (q[None, :] + tr * np.abs(top)[:, None]) / p
-        s0[rows] = np.sum(est * keep, axis=1) / keep.sum(axis=1)
-        rejected[rows] = ~keep
-        confidence[rows] = np.where(no_ref[rows], 0.25, 0.5) * keep.sum(axis=1) / n
-        w[rows] = w_ref[rows]
+        best_n = np.full(len(rows), -1)
+        for r, k in zip(refs, known, strict=True):
+            wr = np.where(k[rows, None] | no_ref[rows, None], np.nan_to_num(r[rows]), 0.0)
+            p = 1.0 + wr @ g[:, 1:].T  # (R, N) predicted ratio of each wheel
+            est = x[rows] / p
+            top = est.max(axis=1)
+            keep = est >= top[:, None] - (q[None, :] + tr * np.abs(top)[:, None]) / p
+            count = np.where(k[rows] | no_ref[rows], keep.sum(axis=1), -1)
+            # a side replaces the centred reference only when it makes more wheels agree,
+            # at least three of more than three (two wheels can agree under a wrong
+            # curvature by chance; three of three agree with the sample's own fit)
+            better = (count > best_n) & ((best_n < 0) | ((count >= 3) & (n > 3)))
+            sel = rows[better]
+            best_n[better] = count[better]
+            s0[sel] = np.sum(est * keep, axis=1)[better] / count[better]
+            rejected[sel] = ~keep[better]
+            w[sel] = wr[better]
+        confidence[rows] = np.where(no_ref[rows], 0.25, 0.5) * best_n / n
     kr = np.hypot(w[:, 0], w[:, 1])
     phi = np.mod(np.arctan2(-w[:, 1], -w[:, 0]), _TWO_PI)
     phi[kr == 0.0] = 0.0

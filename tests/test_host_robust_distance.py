@@ -235,3 +235,32 @@ def test_a_fit_beyond_the_physical_limit_is_never_trusted():
     assert fit.limit_hit[12] and fit.carried[12]
     assert fit.confidence[12] <= 0.5
     assert not fit.limit_hit[np.arange(len(d)) != 12].any()
+
+
+def test_bouncing_just_after_an_elbow_takes_the_straight_side_reference():
+    # eight wheels; for seven samples after the elbow only three neighbours roll: the
+    # centred reference still holds the elbow, the one after the samples the straight
+    n = 8
+    d, s0, k, _ = course(n, [0.0])
+    end = int(np.flatnonzero(k > 0)[-1]) + 1
+    rows = np.arange(end, end + 7)
+    d[rows] = 0.0
+    d[rows, 3:6] = SD  # wheels at 135, 180, 225 degrees roll
+    fit = fit_samples(d, angles(n), CPM)
+    np.testing.assert_allclose(fit.s0, s0, rtol=1e-12)
+    assert fit.rejected[rows].sum(axis=1).tolist() == [5] * 7
+    np.testing.assert_allclose(fit.kr[rows], 0.0, atol=1e-12)
+
+
+def test_most_wheels_partly_lifted_do_not_fit_a_false_curvature():
+    # two neighbours roll, six read 30 %: four of them (two opposite pairs) fit a
+    # curvature exactly; eight such samples in a row must not become the reference
+    n = 8
+    d, s0, _, _ = course(n, [], straight=60)
+    rows = np.arange(20, 28)
+    d[rows] = 0.3 * SD
+    d[rows, :2] = SD
+    fit = fit_samples(d, angles(n), CPM)
+    np.testing.assert_allclose(fit.s0, s0, rtol=1e-12)
+    assert fit.rejected[rows, 2:].all() and not fit.rejected[rows, :2].any()
+    assert fit.carried[rows].all()
