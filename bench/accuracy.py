@@ -727,8 +727,8 @@ def render(summaries: Sequence[Summary], *, command: str, wall_s: float,
         "(0.299 m of arc), so its plateau is shorter than the elbow and angle, radius and "
         "direction all suffer there; at Sd 5 mm it spans 7.5 cm, and the elbow-zone "
         "bounces longer than half of that pass into the radius.",
-        "- Random pipelines: two elbows welded back to back (and S-bends that pass the IMU "
-        "check) come out as one bend, paired with one of the two elbows, with the angle "
+        "- Random pipelines: two elbows welded back to back come out as one bend, paired "
+        "with one of the two elbows, with the angle "
         "and the IMU heading change of both: hence the positive angle biases and the "
         "large maxima there, and the start-edge errors of up to an elbow's length.",
         "- The IMU heading change (`imu_turn_deg`) is measured between the mean headings "
