@@ -86,8 +86,8 @@ BP = BendParams()
 
 @dataclass(frozen=True)
 class RunSpec:
-    """One simulated run: ``circuit`` a built-in name, a pipeline file or ``random:SEED``
-    (:mod:`odoscope.sim.random_pipeline`, ``random_length_m`` long)."""
+    """One simulated run: ``circuit`` is what ``odoscope simulate --circuit`` takes (a
+    built-in name, a pipeline file, ``random:SEED:LENGTH_M``)."""
 
     circuit: str = PAPER_CIRCUIT
     laps: int = 10
@@ -95,7 +95,6 @@ class RunSpec:
     slip: str = "paper"
     seed: int = 1
     sampling_mm: float = 10.0
-    random_length_m: float = RANDOM_LENGTH_M
 
 
 @dataclass
@@ -158,10 +157,6 @@ def random_available() -> bool:
 
 
 def _pipeline(spec: RunSpec) -> Pipeline:
-    if spec.circuit.startswith("random:"):
-        from odoscope.sim.random_pipeline import random_pipeline
-
-        return random_pipeline(int(spec.circuit.split(":", 1)[1]), spec.random_length_m)
     return load_pipeline(spec.circuit)
 
 
@@ -404,7 +399,7 @@ def configurations(seeds: Sequence[int] = (1, 2, 3, 4, 5), laps: int = 10,
     if random_available() if random is None else random:
         for n in random_odometers:
             out[f"random pipelines, slip paper, {n} odometers, Sd 10 mm"] = [
-                RunSpec(f"random:{s}", 1, n, "paper", s, 10.0, random_length_m)
+                RunSpec(f"random:{s}:{random_length_m:g}", 1, n, "paper", s, 10.0)
                 for s in random_seeds]
     return out
 

@@ -193,6 +193,7 @@ def test_configurations_and_render():
     with_random = accuracy.configurations(random=True)
     rnd = [s for k, r in with_random.items() if k.startswith("random") for s in r]
     assert len(rnd) == 40 and {s.odometers for s in rnd} == {3, 8}
+    assert sorted({s.circuit for s in rnd}) == sorted(f"random:{i}:150" for i in range(1, 21))
     name = "paper circuit, slip paper, 3 odometers, Sd 10 mm"
     s = accuracy.summarise(name, [_metrics(-1.0, -15.0, [-2.0], [3.0], [True])])
     text = accuracy.render([s], command="bench/accuracy.py", wall_s=1.0, workers=1,
