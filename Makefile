@@ -5,7 +5,7 @@ PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 JOBS ?= auto
 
-.PHONY: demo test lint verilog bitstream program constraints bench docs clean simulators
+.PHONY: demo test lint verilog bitstream program constraints bench accuracy docs clean simulators
 
 $(STAMP): pyproject.toml
 	@test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -63,6 +63,11 @@ program: $(STAMP)
 
 constraints: $(STAMP)
 	$(PY) -m odoscope.rtl.boards.constraints
+
+# make accuracy: the host analysis against the simulator's truth, written to
+# docs/ACCURACY.md (80 simulated runs, 2 to 4 minutes on 2 cores).
+accuracy: $(STAMP)
+	$(PY) bench/accuracy.py --out docs/ACCURACY.md
 
 lint: $(STAMP)
 	$(VENV)/bin/ruff check .
