@@ -447,8 +447,8 @@ def robust_distance(
 
 
 def _main(argv: list[str] | None = None) -> None:  # pragma: no cover - docs/analysis.md
-    """Errors of the robust distance next to CntS and the best CntL on simulated runs of
-    the paper's circuit (the table of docs/analysis.md)."""
+    """Errors of the robust distance next to CntS and the best CntL on simulated runs
+    (the tables of docs/analysis.md)."""
     import argparse
 
     from odoscope.sim import golden
@@ -456,6 +456,8 @@ def _main(argv: list[str] | None = None) -> None:  # pragma: no cover - docs/ana
     from odoscope.sim.slip import PAPER, SlipModel
 
     ap = argparse.ArgumentParser(description=_main.__doc__)
+    ap.add_argument("--circuit", default="paper-test-circuit",
+                    help="built-in pipeline, JSON path or random:SEED")
     ap.add_argument("--laps", type=int, default=10)
     ap.add_argument("--seeds", default="1,2,3,4,5", help="comma-separated seeds")
     ap.add_argument("--slip", default="paper,none,creep",
@@ -474,7 +476,7 @@ def _main(argv: list[str] | None = None) -> None:  # pragma: no cover - docs/ana
         for n in (int(x) for x in a.odometers.split(",")):
             rows = []
             for seed in (int(x) for x in a.seeds.split(",")):
-                run = simulate_run("paper-test-circuit", laps=a.laps, seed=seed,
+                run = simulate_run(a.circuit, laps=a.laps, seed=seed,
                                    slip=creep if slip == "creep" else slip, n_odometers=n)
                 rec = golden.run(run.header, run.counts, run.imu)
                 plain = robust_distance(run.header, rec, window=a.window)
