@@ -40,6 +40,7 @@ from .curvature import curvature
 from .distance import Distances, distances, truth_step_at, unique_records
 from .format import FormatError, SessionHeader, Status
 from .reader import DecodeReport, Image
+from .robust_distance import RobustDistance, RobustDistanceErrors, robust_distance
 from .truth import Truth
 
 __all__ = [
@@ -166,7 +167,11 @@ class AnalysisResult:
       ``overflow``), ``dropped_samples``, ``duplicate_records``.
     - ``ideal``: the truth's curvature mapped onto CntS, ``(s_m, k)`` at every truth
       step (None without truth), for plots; ``params``: the settings used;
-      ``files``: paths written (empty without ``out_dir``).
+      ``robust``: the bend-corrected, slip-robust distance
+      (:class:`~odoscope.host.robust_distance.RobustDistance`, docs/analysis.md; None
+      with fewer than 3 enabled odometers or no sample) and ``robust_errors``, its errors
+      against the truth (None without truth); ``files``: paths written (empty without
+      ``out_dir``).
     """
 
     header: SessionHeader
@@ -183,6 +188,8 @@ class AnalysisResult:
     flags: dict[str, int]
     ideal: tuple[np.ndarray, np.ndarray] | None
     params: dict
+    robust: RobustDistance | None = None
+    robust_errors: RobustDistanceErrors | None = None
     files: list[Path] = field(default_factory=list)
 
     def bends_in_lap(self, lap: int) -> list[Bend]:
@@ -194,6 +201,14 @@ class AnalysisResult:
             if p.name == name:
                 return p
         raise KeyError(name)
+
+    def _robust_summary(self) -> dict | None:
+        if self.robust is None:
+            return None
+        out = self.robust.to_dict()
+        if self.robust_errors is not None:
+            out["errors"] = self.robust_errors.to_dict()
+        return out
 
     def summary(self) -> dict:
         """The content of ``report.json`` (JSON-ready, NaN as null)."""
@@ -211,6 +226,7 @@ class AnalysisResult:
             },
             "flags": dict(self.flags),
             "distance": self.distance.to_dict(),
+            "robust_distance": self._robust_summary(),
             "curvature": {
                 "odometers_used": [int(i) for i in np.flatnonzero(self.curvature.used)],
                 "max_1_m": _nanmax(k),
@@ -371,6 +387,8 @@ def analyze(
         k_median=prof.k_median, params=params)
     match = (match_bends(bends, truth.features, tolerance_m=match_tolerance_m)
              if truth is not None else None)
+    robust = (robust_distance(hdr, records)
+              if dist.n_samples and int(np.count_nonzero(dist.enabled)) >= 3 else None)
     ideal = None
     if truth is not None and dist.n_samples >= 2:
         ideal = (np.interp(truth.time_s, dist.time_s, dist.cnts_m),
@@ -385,7 +403,9 @@ def analyze(
         laps=_lap_rows(dist, prof, lap, bends, match, truth), flags=flags, ideal=ideal,
         params={"smooth_window": smooth_window, "bend": params.__dict__.copy(),
                 "match_tolerance_m": match_tolerance_m, "lap_length_m": lap_length_m,
-                "outer_diameter_m": prof.outer_diameter_m or None})
+                "outer_diameter_m": prof.outer_diameter_m or None}, robust=robust,
+        robust_errors=(robust.errors(truth) if robust is not None and truth is not None
+                       else None))
     if out_dir is not None:
         out = Path(out_dir)
         out.mkdir(parents=True, exist_ok=True)
@@ -452,6 +472,9 @@ def sample_columns(result: AnalysisResult) -> tuple[list[str], np.ndarray, list[
         ("roll_deg", rec["imu_roll"], "%.4f"), ("pitch_deg", rec["imu_pitch"], "%.4f"),
         ("yaw_deg", rec["imu_yaw"], "%.4f"),
     ]
+    if result.robust is not None:
+        cols += [("robust_m", result.robust.distance_m, "%.6f"),
+                 ("robust_confidence", result.robust.confidence, "%.3f")]
     if d.truth_m is not None:
         cols.append(("truth_m", d.truth_m, "%.6f"))
     names = [c[0] for c in cols]
@@ -463,8 +486,8 @@ def sample_columns(result: AnalysisResult) -> tuple[list[str], np.ndarray, list[
 def write_samples_csv(result: AnalysisResult, path: str | Path) -> Path:
     """The per-sample table as CSV (columns from :func:`sample_columns`: record,
     sample_index, position, status, lap, time_s, cnts_m, cntl_<A..>_m, k, k_smooth,
-    k_median, phi_deg, direction_deg, strain, roll/pitch/yaw_deg, [truth_m]); NaN is
-    written as ``nan``."""
+    k_median, phi_deg, direction_deg, strain, roll/pitch/yaw_deg, [robust_m,
+    robust_confidence], [truth_m]); NaN is written as ``nan``."""
     path = Path(path)
     names, table, fmts = sample_columns(result)
     with open(path, "w") as f:

@@ -318,6 +318,9 @@ def demo_table(result, truth: Truth | None) -> str:
     lines.append(f"{'CntL best':<16}{best:10.2f}{err(best)}{-PAPER['cntl_error_pct']:10.2f}")
     lines.append(f"{'CntS':<16}{d.cnts_total_m:10.2f}{err(d.cnts_total_m)}"
                  f"{-PAPER['cnts_error_pct']:10.2f}")
+    if result.robust is not None:  # docs/analysis.md, "Bend-corrected, slip-robust distance"
+        v = result.robust.total_m
+        lines.append(f"{'bend-corrected':<16}{v:10.2f}{err(v)}{'':>10}")
     if true_m:
         lines.append(f"{'truth':<16}{true_m:10.2f}")
     lines += ["", "Bends found per lap (expected: every elbow of the circuit)", ""]

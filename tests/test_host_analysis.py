@@ -3,6 +3,7 @@
 # Ref: paper sec. 2.2 eqs. 14-17, sec. 3 Figs. 21-25, Table 4.
 
 import csv
+import dataclasses
 import json
 
 import numpy as np
@@ -10,8 +11,10 @@ import pytest
 from test_host_distance import ELBOW_45, K_ELBOW, R_ODO, synthetic_run
 
 from odoscope.host.analysis import analyze, moving_average
+from odoscope.host.distance import unique_records
 from odoscope.host.format import FormatError, Status
 from odoscope.host.reader import DecodeReport, Image
+from odoscope.host.robust_distance import robust_distance
 
 SEGMENTS = [(1.0, 0.0), (ELBOW_45, K_ELBOW), (1.5, 0.0), (ELBOW_45, K_ELBOW), (1.0, 0.0)]
 
@@ -43,7 +46,7 @@ def test_report_json_has_the_expected_keys_and_values(tmp_path, elbows):
     result = analyze(image_of(h, rec), truth, tmp_path)
     rep = json.loads((tmp_path / "report.json").read_text())
     assert set(rep) == {"header", "decode", "flags", "distance", "curvature", "lap_source",
-                        "laps", "bends", "match", "params", "files"}
+                        "laps", "bends", "match", "params", "files", "robust_distance"}
     assert rep["header"]["n_odometers"] == 3
     assert rep["decode"]["records"] == len(rec)
     assert rep["flags"] == {"reverse": 0, "qep_error": 0, "imu_stale": 0, "overflow": 0,
@@ -77,14 +80,47 @@ def test_samples_csv_holds_one_row_per_record(tmp_path, elbows):
     assert list(rows[0]) == ["record", "sample_index", "position", "status", "lap", "time_s",
                              "cnts_m", "cntl_A_m", "cntl_B_m", "cntl_C_m", "k", "k_smooth",
                              "k_median", "phi_deg", "direction_deg", "strain", "roll_deg",
-                             "pitch_deg", "yaw_deg", "truth_m"]
+                             "pitch_deg", "yaw_deg", "robust_m", "robust_confidence",
+                             "truth_m"]
     np.testing.assert_allclose([float(r["cnts_m"]) for r in rows], result.distance.cnts_m)
+    np.testing.assert_allclose([float(r["robust_m"]) for r in rows],
+                               result.robust.distance_m, atol=1e-6)
     np.testing.assert_allclose([float(r["k"]) for r in rows], result.curvature.k, rtol=1e-5)
     with open(tmp_path / "bends.csv") as f:
         brows = list(csv.DictReader(f))
     assert len(brows) == 2
     assert [r["elbow"] for r in brows] == ["0", "1"]
     assert float(brows[0]["radius_m"]) == pytest.approx(0.381, rel=0.05)
+
+
+def test_robust_distance_in_the_report(tmp_path, elbows):
+    h, rec, truth = elbows
+    result = analyze(image_of(h, rec), truth, tmp_path, plots=False)
+    direct = robust_distance(h, unique_records(rec)[0])
+    np.testing.assert_array_equal(result.robust.distance_m, direct.distance_m)
+    rep = json.loads((tmp_path / "report.json").read_text())["robust_distance"]
+    assert rep["distance_m"] == pytest.approx(direct.total_m)
+    assert rep["errors"]["error_pct"] == pytest.approx(direct.errors(truth).error_pct)
+    # No slip in the synthetic run: the bend-corrected distance is the centreline's to
+    # the quantisation (Sd steps, one count each), while CntS follows the fastest wheel.
+    assert abs(rep["errors"]["error_pct"]) < abs(rep["errors"]["cnts_error_pct"])
+
+
+def test_demo_table_shows_the_bend_corrected_distance(elbows):
+    from odoscope.host.cli import demo_table
+
+    h, rec, truth = elbows
+    result = analyze(image_of(h, rec), truth)
+    v, true_m = result.robust.total_m, truth.total_distance_m
+    row = f"{'bend-corrected':<16}{v:10.2f}{100 * (v - true_m) / true_m:10.2f}"
+    assert row in [line.rstrip() for line in demo_table(result, truth).splitlines()]
+
+
+def test_no_robust_distance_below_three_odometers(elbows):
+    h, rec, truth = elbows
+    two = dataclasses.replace(h, enable_mask=0b011)
+    result = analyze(image_of(two, rec), truth)
+    assert result.robust is None and result.summary()["robust_distance"] is None
 
 
 def test_strain_is_curvature_times_half_the_outer_diameter(elbows):
