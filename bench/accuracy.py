@@ -102,7 +102,9 @@ class RunMetrics:
     """What one run measured. Errors are measured minus true.
 
     - ``truth_m``: true centreline distance; ``cnts_error_pct``, ``best_cntl_error_pct``:
-      CntS and the best long counter at the last sample, percent of ``truth_m``.
+      CntS and the best long counter at the last sample, percent of ``truth_m``;
+      ``robust_error_pct``: the bend-corrected, slip-robust distance of the analysis
+      (host/robust_distance.py), NaN when the analysis has none.
     - per truth elbow (E,): ``elbow_angle_deg``, ``elbow_radius_m``, ``elbow_found``
       (paired with a detected bend), ``elbow_field``, ``elbow_opposite`` and
       ``elbow_kind`` (:func:`elbow_classes`).
@@ -120,6 +122,7 @@ class RunMetrics:
     truth_m: float
     cnts_error_pct: float
     best_cntl_error_pct: float
+    robust_error_pct: float
     elbow_angle_deg: np.ndarray
     elbow_radius_m: np.ndarray
     elbow_found: np.ndarray
@@ -226,6 +229,8 @@ def measure(result: AnalysisResult, pipeline: Pipeline, spec: RunSpec,
     return RunMetrics(
         spec=spec, truth_m=err.truth_total_m, cnts_error_pct=err.cnts_error_pct,
         best_cntl_error_pct=err.best_cntl_error_pct,
+        robust_error_pct=(result.robust_errors.error_pct
+                          if result.robust_errors is not None else float("nan")),
         elbow_angle_deg=np.array([e.angle_deg for e in elbows], float),
         elbow_radius_m=np.array([e.radius_m for e in elbows], float),
         elbow_found=found, elbow_field=fld[per] if n_pipe else np.zeros(0, bool),
@@ -328,8 +333,9 @@ def summarise(name: str, runs: Sequence[RunMetrics]) -> Summary:
     runs = list(runs)
     cnts = np.array([r.cnts_error_pct for r in runs], float)
     cntl = np.array([r.best_cntl_error_pct for r in runs], float)
+    robust = np.array([r.robust_error_pct for r in runs], float)
     v: dict[str, float] = {}
-    for key, x in (("cnts", cnts), ("cntl", cntl)):
+    for key, x in (("cnts", cnts), ("cntl", cntl), ("robust", robust)):
         v[f"{key}_mean"] = _stat(x, "mean")
         v[f"{key}_min"] = _stat(x, "min")
         v[f"{key}_max"] = _stat(x, "max")
@@ -444,13 +450,16 @@ def _issue_rows(s: dict[str, Summary]) -> list[tuple[str, str, str, str, str]]:
                 f"distance, {n} odometers", f"paper circuit, slip paper, {len(x.runs)} seed"
                 + ("s" if len(x.runs) != 1 else ""),
                 f"CntS {_f(v['cnts_mean'], '+.2f')} % (worst {_f(v['cnts_worst'], '+.2f')} "
-                f"%); best CntL {_f(v['cntl_mean'], '+.2f')} %", GOALS[key],
+                f"%); bend-corrected {_f(v['robust_mean'], '+.2f')} %; best CntL "
+                f"{_f(v['cntl_mean'], '+.2f')} %", GOALS[key],
                 "CntS is the count of Sd steps of whichever wheel is fastest: every wheel's "
                 f"creep ({100 * PAPER.creep:g} % in the preset) takes distance off it, while "
                 "in every elbow "
                 "the outer wheel, which runs 1 + K r c times the centreline, adds some, "
-                "and the two only partly cancel; the long counters keep every wheel's "
-                "slip and contact losses"
+                "and the two only partly cancel; the bend-corrected distance removes the "
+                "elbow gain and the slip it can see, and keeps the creep common to all "
+                "wheels, which no odometer-only method can see; the long counters keep "
+                "every wheel's slip and contact losses"
                 + (" (with 8 wheels the fastest is further out, so CntS reads higher)"
                    if n == 8 else "") + "."))
     nones = [get(_name(n, "none")) for n in (3, 4, 8)]
@@ -461,6 +470,8 @@ def _issue_rows(s: dict[str, Summary]) -> list[tuple[str, str, str, str, str]]:
             "distance, no slip", "paper circuit, slip none, 3/4/8 odometers",
             "CntS " + ", ".join(f"{_f(x.v['cnts_mean'], '+.2f')} % ({x.name.split(', ')[2]})"
                                 for x in nones)
+            + "; bend-corrected worst "
+            + f"{_f(max((x.v['robust_worst'] for x in nones), key=abs), '+.3f')} %"
             + f"; best CntL worst {_f(cntl.v['cntl_worst'], '+.2f')} %",
             GOALS["distance_none"],
             "Without slip CntS still follows the outermost wheel in every elbow, 2 pi r c "
@@ -624,18 +635,21 @@ def render(summaries: Sequence[Summary], *, command: str, wall_s: float,
         f"distance ({laps}): the mean over the seeds, the "
         "range, and the largest in magnitude (random pipelines: one pass of "
         f"{RANDOM_LENGTH_M:g} m each). CntS is `position x Sd`; best CntL the "
-        "long counter that went furthest (the paper's figures: -1.38 % and -15.67 %).",
+        "long counter that went furthest (the paper's figures: -1.38 % and -15.67 %); "
+        "bend-corrected: the analysis' slip-robust centreline distance from all "
+        "odometers (docs/analysis.md).",
         "",
-        "| configuration | runs | CntS mean | CntS range | CntS worst | best CntL mean "
-        "| best CntL worst |",
-        "| --- | ---: | ---: | ---: | ---: | ---: | ---: |",
+        "| configuration | runs | CntS mean | CntS range | CntS worst | bend-corrected mean "
+        "| bend-corrected worst | best CntL mean | best CntL worst |",
+        "| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |",
     ]
     for x in summaries:
         v = x.v
         lines.append(
             f"| {x.name} | {len(x.runs)} | {_f(v['cnts_mean'], '+.3f')} % | "
             f"{_f(v['cnts_min'], '+.2f')} .. {_f(v['cnts_max'], '+.2f')} | "
-            f"{_f(v['cnts_worst'], '+.3f')} % | {_f(v['cntl_mean'], '+.2f')} % | "
+            f"{_f(v['cnts_worst'], '+.3f')} % | {_f(v['robust_mean'], '+.3f')} % | "
+            f"{_f(v['robust_worst'], '+.3f')} % | {_f(v['cntl_mean'], '+.2f')} % | "
             f"{_f(v['cntl_worst'], '+.2f')} % |")
     lines += [
         "",

@@ -23,8 +23,10 @@ import accuracy  # noqa: E402
 from accuracy import RunMetrics, RunSpec  # noqa: E402
 
 from odoscope.host.analysis import analyze  # noqa: E402
+from odoscope.host.distance import unique_records  # noqa: E402
 from odoscope.host.image import write_image  # noqa: E402
 from odoscope.host.reader import read_image  # noqa: E402
+from odoscope.host.robust_distance import robust_distance  # noqa: E402
 from odoscope.sim import golden  # noqa: E402
 from odoscope.sim.pig import simulate_run  # noqa: E402
 from odoscope.sim.pipeline import Pipeline, Section, load_pipeline  # noqa: E402
@@ -52,6 +54,9 @@ def test_run_distance_is_cnts_of_the_records(one_run):
         run.header.counts_per_m)
     assert metrics.best_cntl_error_pct == pytest.approx(
         100 * (long_m.max() - true) / true, rel=1e-9)
+    robust = robust_distance(run.header, unique_records(records)[0])
+    assert metrics.robust_error_pct == pytest.approx(
+        100 * (robust.total_m - true) / true, rel=1e-9)
 
 
 def test_run_elbows_and_pairs(one_run, tmp_path):
@@ -102,6 +107,7 @@ def _metrics(cnts: float, cntl: float, angle, direction, found, field=None, oppo
     a = np.asarray(angle, float)
     return RunMetrics(
         spec=RunSpec(), truth_m=100.0, cnts_error_pct=cnts, best_cntl_error_pct=cntl,
+        robust_error_pct=cnts / 10,
         elbow_angle_deg=np.full(n, 45.0), elbow_radius_m=np.full(n, 0.4), elbow_found=found,
         elbow_field=np.zeros(n, bool) if field is None else np.asarray(field, bool),
         elbow_opposite=np.zeros(n, bool) if opposite is None else np.asarray(opposite, bool),
@@ -121,6 +127,7 @@ def test_summarise_by_hand():
     assert v["cnts_mean"] == pytest.approx(-0.25)
     assert (v["cnts_min"], v["cnts_max"], v["cnts_worst"]) == (-1.0, 0.5, -1.0)
     assert v["cntl_worst"] == -16.0
+    assert (v["robust_mean"], v["robust_worst"]) == (pytest.approx(-0.025), -0.1)
     assert v["angle_mean_abs"] == pytest.approx(4.0)
     assert v["angle_max_abs"] == 6.0
     assert v["angle_bias"] == pytest.approx(-4.0 / 3)
