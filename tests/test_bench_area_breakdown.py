@@ -23,23 +23,10 @@ if str(BENCH) not in sys.path:
 
 import area_breakdown as ab  # noqa: E402
 import yosys_run  # noqa: E402
+from test_bench_yosys_run import HIER  # noqa: E402  (the same small hierarchy)
 from yosys_run import Ice40Cells  # noqa: E402
 
 from odoscope.rtl.top import Top  # noqa: E402
-
-HIER = """
-module leaf(input clk, input [3:0] a, output reg q);
-  always @(posedge clk) q <= &a;
-endmodule
-module mid(input clk, input [3:0] a, output [1:0] q);
-  leaf u0(.clk(clk), .a(a), .q(q[0]));
-  leaf u1(.clk(clk), .a(~a), .q(q[1]));
-endmodule
-module top(input clk, input [3:0] a, input [7:0] d, output [1:0] q, output reg [7:0] r);
-  mid m(.clk(clk), .a(a), .q(q));
-  always @(posedge clk) r <= d;
-endmodule
-"""
 
 
 class Inner(wiring.Component):

@@ -16,7 +16,7 @@ from amaranth.back import rtlil, verilog
 from amaranth.hdl import ClockDomain, Elaboratable, Module, Shape, Signal
 from hypothesis import given, settings
 from hypothesis import strategies as st
-from test_rtl_boards_ice40_pll import rtlil_cell, tool
+from test_rtl_boards_ice40_pll import refused_beyond_one_percent, rtlil_cell, tool
 
 from odoscope.rtl.boards.ecp5_pll import Ecp5Pll, Ecp5PllConfig, ecp5_pll_config
 
@@ -163,13 +163,8 @@ def brute_force(f_in: int, f_out: int):
 
 def check_against_brute_force(f_in: int, f_out: int) -> None:
     (clki, clkfb, clkop), best_error, best_out = brute_force(f_in, f_out)
-    if best_error * 100 > f_out:
-        closest = (f"{best_out.numerator}" if best_out.denominator == 1
-                   else f"{float(best_out):.3f}")
-        message = (f"the ECP5 PLL cannot make {f_out} Hz from {f_in} Hz within 1 % "
-                   f"(the closest is {closest} Hz)")
-        with pytest.raises(ValueError, match=f"^{re.escape(message)}$"):
-            ecp5_pll_config(f_in, f_out)
+    if refused_beyond_one_percent("ECP5", ecp5_pll_config, f_in, f_out, best_error,
+                                  best_out):
         return
     config = ecp5_pll_config(f_in, f_out)
     assert (config.clki_div, config.clkfb_div, config.clkop_div) == (clki, clkfb, clkop)

@@ -204,15 +204,25 @@ def brute_force(f_in: int, f_out: int):
         int(num[first]), int(div[first]))
 
 
+def refused_beyond_one_percent(family: str, search, f_in: int, f_out: int,
+                               best_error: Fraction, best_out: Fraction) -> bool:
+    """True (after checking ``search``'s exact refusal) when the brute force's closest
+    output is more than 1 % off ``f_out``; False when the search must succeed."""
+    if best_error * 100 <= f_out:
+        return False
+    closest = (f"{best_out.numerator}" if best_out.denominator == 1
+               else f"{float(best_out):.3f}")
+    message = (f"the {family} PLL cannot make {f_out} Hz from {f_in} Hz within 1 % "
+               f"(the closest is {closest} Hz)")
+    with pytest.raises(ValueError, match=f"^{re.escape(message)}$"):
+        search(f_in, f_out)
+    return True
+
+
 def check_against_brute_force(f_in: int, f_out: int) -> None:
     (divr, divf, divq), best_error, best_out = brute_force(f_in, f_out)
-    if best_error * 100 > f_out:
-        closest = (f"{best_out.numerator}" if best_out.denominator == 1
-                   else f"{float(best_out):.3f}")
-        message = (f"the iCE40 PLL cannot make {f_out} Hz from {f_in} Hz within 1 % "
-                   f"(the closest is {closest} Hz)")
-        with pytest.raises(ValueError, match=f"^{re.escape(message)}$"):
-            ice40_pll_config(f_in, f_out)
+    if refused_beyond_one_percent("iCE40", ice40_pll_config, f_in, f_out, best_error,
+                                  best_out):
         return
     config = ice40_pll_config(f_in, f_out)
     # The closest there is, and the first of the closest in icepll's order.
