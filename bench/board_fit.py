@@ -47,6 +47,13 @@ def main(argv: list[str] | None = None) -> int:
                       out=OUT / config.replace(":", "_").replace("@", "_"))
         except BuildError as e:
             m = re.search(r"(\d+) (\w+) of (\d+) \((\d+) %\)", str(e))
+            late = re.search(r"timing not met: ([\d.]+) MHz against ([\d.]+) MHz", str(e))
+            if late:
+                rows.append({"config": config, "fits": True, "timing": False,
+                             "fmax_mhz": float(late.group(1)),
+                             "clock_mhz": float(late.group(2)),
+                             "seconds": time.perf_counter() - t})
+                continue
             if not m:
                 print(f"board_fit: {config}: {e}", file=sys.stderr)
                 return 1
@@ -70,6 +77,11 @@ def main(argv: list[str] | None = None) -> int:
           "Fmax MHz | headroom | tools s |")
     print("| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |")
     for r in rows:
+        if not r.get("timing", True):
+            print(f"| {r['config']} | - | - | - | - | - | {r['clock_mhz']:.3f} | "
+                  f"{r['fmax_mhz']:.2f} (timing not met) | "
+                  f"{r['fmax_mhz'] / r['clock_mhz'] - 1:+.0%} | {r['seconds']:.0f} |")
+            continue
         share = f"{100 * r['used'] / r['available']:.0f} %"
         if not r["fits"]:
             print(f"| {r['config']} | {r['used']} {r['cell']} | {r['available']} | {share} "

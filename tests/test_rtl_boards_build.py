@@ -55,6 +55,22 @@ def test_icebreaker_stops_with_the_fit(tmp_path):
     assert (tmp_path / "icebreaker" / "odoscope_icebreaker.tim").exists()
 
 
+# nextpnr-ecp5 0.11 (yowasp) on the 8-odometer ULX3S logger at 50 MHz, 2026-12-16: its
+# last lines, as it printed them (each long line continued with a backslash here).
+NEXTPNR_TIMING_FAIL = """\
+Info: Max frequency for clock '$glbnet$logger.recorder.core.records.fifo.clk': 48.06 MHz \
+(FAIL at 50.00 MHz)
+ERROR: Max frequency for clock '$glbnet$logger.recorder.core.records.fifo.clk': 48.06 MHz \
+(FAIL at 50.00 MHz)
+0 warnings, 1 error
+"""
+
+
+def test_timing_failure_from_the_nextpnr_log():
+    assert board_build.timing_failure(NEXTPNR_TIMING_FAIL) == (48.06, 50.0)
+    assert board_build.timing_failure(NEXTPNR_TIMING_FAIL.replace("FAIL", "PASS")) is None
+
+
 def test_program_command_choices(tmp_path):
     image = tmp_path / "odoscope_icebreaker.bin"
     image.write_bytes(b"\x7e\xaa\x99\x7e")

@@ -28,7 +28,8 @@ from pathlib import Path
 from .board_top import BoardTop
 from .resources import BOARDS, Board, board
 
-__all__ = ["BuildError", "BuildReport", "build", "check_timing", "main", "tool_environment"]
+__all__ = ["BuildError", "BuildReport", "build", "check_timing", "main", "timing_failure",
+           "tool_environment"]
 
 #: The tools each family needs, as Amaranth names them, and their YoWASP commands.
 TOOLS = {
@@ -129,6 +130,14 @@ def _fit_message(b: Board, log: Path) -> str | None:
     return None
 
 
+def timing_failure(log_text: str) -> tuple[float, float] | None:
+    """(achieved, required) MHz of the first clock nextpnr's log reports as failing
+    (``Max frequency for clock '...': 48.06 MHz (FAIL at 50.00 MHz)``), else None."""
+    m = re.search(r"Max frequency for clock '[^']*': ([\d.]+) MHz \(FAIL at ([\d.]+) MHz\)",
+                  log_text)
+    return (float(m.group(1)), float(m.group(2))) if m else None
+
+
 def _synth_cells(stat: Path) -> dict[str, int]:
     """Cell counts of the synthesised netlist (``stat -json`` after synthesis)."""
     try:
@@ -166,6 +175,11 @@ def build(board_name: str, *, odometers: int | None = None, clock_hz: int | None
         fit = _fit_message(b, tim)
         if fit:
             raise BuildError(f"{b.name}: {fit}; full log: {tim}") from None
+        failed = timing_failure(tim.read_text(errors="replace")) if tim.exists() else None
+        if failed:
+            raise BuildError(f"{b.name}: timing not met: {failed[0]:.2f} MHz against "
+                             f"{failed[1]:.2f} MHz (nextpnr wrote no placement); full log: "
+                             f"{tim}") from None
         errors = _log_errors(tim) or _log_errors(build_dir / f"{name}.rpt")
         raise BuildError(f"{b.name}: the build failed: "
                          f"{errors[0] if errors else 'see the logs'} (logs in {build_dir})"
