@@ -4,12 +4,14 @@
 rises at once, without a clock edge, when ``locked`` is low (the PLL has not locked)
 or ``button`` is high (the board's reset button), and falls synchronously: two
 flip-flops of :class:`amaranth.lib.cdc.ResetSynchronizer`, then ``hold_cycles`` more
-clocks (iCE40 block RAM reads as zero for a few microseconds after configuration; a
-NAND chip needs 100 us after power-up before its first command, which the NAND
-controller's own start-up wait covers).
+clocks (iCE40 block RAM reads as zero for a few microseconds after configuration; an
+ONFI NAND chip takes no command in its first 100 us after power-up: the board tops hold
+2**16 clocks, 1.6 ms at 40 MHz and 2.7 ms at 24 MHz, before the NAND controller's first
+RESET, and the controller then waits for R/B# itself).
 
 Ref: docs/boards.md; Amaranth 0.5 ``lib.cdc.ResetSynchronizer``; iCE40 Technology
-     Library ("SB_RAM40_4K": RAM not accessible for 3 us after configuration).
+     Library ("SB_RAM40_4K": RAM not accessible for 3 us after configuration); ONFI 1.0
+     sec. 3.3 (power-on: 100 us before the first command, RESET first).
 """
 
 from amaranth.hdl import ClockDomain, ClockSignal, Module, Signal
