@@ -11,7 +11,7 @@ RESET, and the controller then waits for R/B# itself).
 
 Ref: docs/boards.md; Amaranth 0.5 ``lib.cdc.ResetSynchronizer``; iCE40 Technology
      Library ("SB_RAM40_4K": RAM not accessible for 3 us after configuration); ONFI 1.0
-     sec. 3.3 (power-on: 100 us before the first command, RESET first).
+     ("Power-on initialization": 100 us before the first command, RESET first).
 """
 
 from amaranth.hdl import ClockDomain, ClockSignal, Module, Signal
