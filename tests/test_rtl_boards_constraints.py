@@ -61,7 +61,10 @@ def test_lpf_pins_and_pullups(generated):
     assert "PULLMODE" not in iobuf["nand_0__we_n__io"]
 
 
-def test_check_names_a_stale_file(tmp_path, generated, capsys):
+def test_check_names_a_stale_file(tmp_path, generated, capsys, monkeypatch):
+    # The files as the resources give them (the fixture's; generating them again would
+    # elaborate both boards once more for nothing).
+    monkeypatch.setattr(constraints, "constraint_files", lambda: dict(generated))
     for name, text in generated.items():
         (tmp_path / name).write_text(text)
     assert constraints.main(["--check", "--out", str(tmp_path)]) == 0
