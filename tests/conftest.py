@@ -32,3 +32,10 @@ def unused():
         warnings.simplefilter("ignore", UnusedElaboratable)
         yield
         gc.collect()
+
+
+def pytest_collection_modifyitems(session, config, items):
+    """Run the tests marked slow (the board builds, the long simulations) first, in
+    their collected order: with pytest-xdist's work stealing the minutes-long ones then
+    overlap the many short ones instead of finishing alone at the end."""
+    items.sort(key=lambda item: item.get_closest_marker("slow") is None)
