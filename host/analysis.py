@@ -387,7 +387,7 @@ def analyze(
         k_median=prof.k_median, params=params)
     match = (match_bends(bends, truth.features, tolerance_m=match_tolerance_m)
              if truth is not None else None)
-    robust = (robust_distance(hdr, records)
+    robust = (robust_distance(hdr, records, dist=dist)
               if dist.n_samples and int(np.count_nonzero(dist.enabled)) >= 3 else None)
     ideal = None
     if truth is not None and dist.n_samples >= 2:

@@ -387,11 +387,14 @@ def robust_distance(
     window: int = 15,
     bridge_speed_ratio: float | None = None,
     max_bridge_m: float = 0.1,
+    dist: Distances | None = None,
 ) -> RobustDistance:
     """The bend-corrected, slip-robust distance of ``records`` (sorted by
     ``sample_index`` without repeats, see :func:`odoscope.host.distance.unique_records`),
     from the enabled odometers' displacements (:func:`odoscope.host.distance.distances`),
     the header's angles, radius and calibration. Settings as :func:`fit_samples`.
+    ``dist``: ``distances(header, records)`` when the caller has it already (the
+    analysis does), so it is not computed twice.
 
     ``bridge_speed_ratio`` (None: off) bridges samples where every wheel slipped (a
     gate valve's slot: the tool moves, no wheel rolls), which no odometer can see: a
@@ -410,7 +413,8 @@ def robust_distance(
         if ratio >= 1:
             raise ValueError(f"bridge_speed_ratio must be below 1, not {bridge_speed_ratio!r}")
     limit_m = _number("max_bridge_m", max_bridge_m)
-    dist = distances(header, records)
+    if dist is None:
+        dist = distances(header, records)
     used = dist.enabled.copy()
     if used.sum() < 3:
         raise ValueError(f"the robust distance needs at least 3 enabled odometers, got "
