@@ -39,12 +39,19 @@ def main(argv: list[str] | None = None) -> int:
     rows = []
     t0 = time.perf_counter()
     for config in args.configs:
-        board_name, rest = config.split(":")
+        board_name, _, rest = config.partition(":")
         n, _, clock = rest.partition("@")
+        if not n.isdigit() or (clock and not clock.isdigit()):
+            print(f"board_fit: {config!r}: expected BOARD:ODOMETERS[@CLOCK_HZ]",
+                  file=sys.stderr)
+            return 2
         t = time.perf_counter()
         try:
             r = build(board_name, odometers=int(n), clock_hz=int(clock) if clock else None,
                       out=OUT / config.replace(":", "_").replace("@", "_"))
+        except ValueError as e:  # a bad board or odometer count
+            print(f"board_fit: {config}: {e}", file=sys.stderr)
+            return 2
         except BuildError as e:
             m = re.search(r"(\d+) (\w+) of (\d+) \((\d+) %\)", str(e))
             late = re.search(r"timing not met: ([\d.]+) MHz against ([\d.]+) MHz", str(e))
