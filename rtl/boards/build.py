@@ -109,20 +109,10 @@ def _name(b: Board, n: int) -> str:
     return f"odoscope_{b.name}" + ("" if n == b.default_odometers else f"_{n}")
 
 
-def _log_errors(path: Path) -> list[str]:
-    if not path.exists():
-        return []
-    return [line.strip() for line in path.read_text(errors="replace").splitlines()
-            if line.startswith("ERROR")]
-
-
-def _fit_message(b: Board, log: Path) -> str | None:
-    """'does not fit' with the numbers, from nextpnr's utilisation table in ``log``."""
-    if not log.exists():
-        return None
-    text = log.read_text(errors="replace")
+def _fit_message(b: Board, log_text: str) -> str | None:
+    """'does not fit' with the numbers, from nextpnr's utilisation table in its log."""
     cell = RESOURCES[b.family][0][0]
-    m = re.search(rf"{cell}:\s+(\d+)/\s*(\d+)", text)
+    m = re.search(rf"{cell}:\s+(\d+)/\s*(\d+)", log_text)
     if m and int(m.group(1)) > int(m.group(2)):
         used, avail = int(m.group(1)), int(m.group(2))
         return (f"the design does not fit: {used} {cell} of {avail} "
@@ -172,15 +162,19 @@ def build(board_name: str, *, odometers: int | None = None, clock_hz: int | None
         plan.execute_local(str(build_dir), env=env)
     except subprocess.CalledProcessError:
         tim = build_dir / f"{name}.tim"
-        fit = _fit_message(b, tim)
+        rpt = build_dir / f"{name}.rpt"
+        text = tim.read_text(errors="replace") if tim.exists() else ""
+        fit = _fit_message(b, text)
         if fit:
             raise BuildError(f"{b.name}: {fit}; full log: {tim}") from None
-        failed = timing_failure(tim.read_text(errors="replace")) if tim.exists() else None
+        failed = timing_failure(text)
         if failed:
             raise BuildError(f"{b.name}: timing not met: {failed[0]:.2f} MHz against "
                              f"{failed[1]:.2f} MHz (nextpnr wrote no placement); full log: "
                              f"{tim}") from None
-        errors = _log_errors(tim) or _log_errors(build_dir / f"{name}.rpt")
+        if not text and rpt.exists():  # Yosys stopped before nextpnr ran
+            text = rpt.read_text(errors="replace")
+        errors = [line.strip() for line in text.splitlines() if line.startswith("ERROR")]
         raise BuildError(f"{b.name}: the build failed: "
                          f"{errors[0] if errors else 'see the logs'} (logs in {build_dir})"
                          ) from None
