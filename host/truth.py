@@ -3,6 +3,10 @@
 Written by :mod:`odoscope.sim` (the run simulator), read by the analysis to report
 errors against the truth. A plain ``.npz`` (numpy only), so an analyst's laptop reads
 it without the simulator.
+
+Version 2 adds the true centreline position of every step (``position_m``, the
+pipeline's ENU frame: x east, y north, z up, metres; docs/centreline.md). A version 1
+file (no positions) still loads, with ``position_m`` None.
 """
 
 from __future__ import annotations
@@ -17,7 +21,9 @@ from .format import FormatError
 
 __all__ = ["Feature", "Truth", "truth_path_for"]
 
-TRUTH_VERSION = 1
+TRUTH_VERSION = 2
+#: Versions :meth:`Truth.load` reads.
+READABLE_VERSIONS = (1, 2)
 
 
 @dataclass(frozen=True)
@@ -51,6 +57,9 @@ class Truth:
     - ``lap`` (T,): lap number from 0.
     - ``features``: known features (elbows are the bends the analysis must find).
     - ``meta``: free-form description (circuit, laps, seed, slip preset...).
+    - ``position_m`` (T, 3) or None: true centreline position at the end of each step,
+      metres, in the pipeline's frame (ENU: x east, y north, z up; the frame of the IMU's
+      yaw and pitch); None when unknown (a version 1 truth file).
     """
 
     time_s: np.ndarray
@@ -65,6 +74,7 @@ class Truth:
     lap: np.ndarray
     features: list[Feature] = field(default_factory=list)
     meta: dict = field(default_factory=dict)
+    position_m: np.ndarray | None = None
 
     _ARRAYS = ("time_s", "distance_m", "curvature", "bend_direction_deg", "roll_deg",
                "pitch_deg", "yaw_deg", "wheel_distance_m", "counted_distance_m", "lap")
@@ -75,6 +85,8 @@ class Truth:
 
     def save(self, path: str | Path) -> None:
         arrays = {name: np.asarray(getattr(self, name)) for name in self._ARRAYS}
+        if self.position_m is not None:
+            arrays["position_m"] = np.asarray(self.position_m, dtype=np.float64)
         np.savez_compressed(
             path, truth_version=np.array(TRUTH_VERSION), **arrays,
             features=np.array(json.dumps([f.__dict__ for f in self.features])),
@@ -85,17 +97,21 @@ class Truth:
         try:
             with np.load(path, allow_pickle=False) as z:
                 version = int(z["truth_version"])
-                if version != TRUTH_VERSION:
+                if version not in READABLE_VERSIONS:
                     raise FormatError(f"{path}: truth file version {version}, this reader "
-                                      f"knows {TRUTH_VERSION}")
+                                      f"knows {', '.join(map(str, READABLE_VERSIONS))}")
                 arrays = {name: z[name] for name in cls._ARRAYS}
+                position = z["position_m"] if "position_m" in z.files else None
+                if position is not None and position.shape != (len(arrays["time_s"]), 3):
+                    raise FormatError(f"{path}: position_m has shape {position.shape}, "
+                                      f"expected ({len(arrays['time_s'])}, 3)")
                 features = [Feature(**f) for f in json.loads(str(z["features"]))]
                 meta = json.loads(str(z["meta"]))
         except FormatError:
             raise
         except (OSError, KeyError, ValueError, TypeError) as e:
             raise FormatError(f"{path}: not a truth file ({e})") from None
-        return cls(**arrays, features=features, meta=meta)
+        return cls(**arrays, features=features, meta=meta, position_m=position)
 
 
 def truth_path_for(image_path: str | Path) -> Path:

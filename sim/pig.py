@@ -20,7 +20,8 @@ number of laps and returns a :class:`SimRun`:
 - ``imu``: an :class:`~odoscope.sim.streams.ImuStream` (MTi-30 at 400 Hz, see
   :mod:`odoscope.sim.imu`);
 - ``truth``: a :class:`~odoscope.host.truth.Truth`, one row per step, with every elbow
-  and feature of every lap;
+  and feature of every lap and the centreline position (``Pipeline.position`` of the
+  step's end, the pipeline's ENU frame, the frame of the IMU's yaw and pitch);
 - ``events``: the slip events (:class:`~odoscope.sim.slip.SlipEvents`).
 
 Kinematics, per step j (all vectorised over the steps):
@@ -254,7 +255,7 @@ def simulate_run(
 
     # ---- truth
     time_s = (np.arange(n_steps) + 1) * dt
-    _, t_vec, e1, e2 = pipeline.frame(s_end)
+    position, t_vec, e1, e2 = pipeline.frame(s_end)
     roll_deg, pitch_deg, yaw_deg = _euler_deg(t_vec, e1, e2, np.radians(roll_end))
     k_end = pipeline.curvature(s_end)
     psi_end = pipeline.bend_direction_deg(s_end)
@@ -275,6 +276,7 @@ def simulate_run(
         time_s=time_s, distance_m=s_end, curvature=k_end, bend_direction_deg=bend_dir,
         roll_deg=roll_deg, pitch_deg=pitch_deg, yaw_deg=yaw_deg,
         wheel_distance_m=wheel, counted_distance_m=counted, lap=lap, features=features,
+        position_m=position,
         meta={"circuit": pipeline.name, "laps": laps, "lap_length_m": length, "seed": seed,
               "slip": model.name, "n_odometers": n_odometers, "sampling_mm": sampling_mm,
               "speed_mps": speed_mps, "step_s": dt, "clock_hz": clock_hz,
