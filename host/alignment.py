@@ -30,9 +30,10 @@ distance) to chainage through the anchors:
 4. anchors: direct and matched references whose chainage and run distance both
    increase (the largest such subset; the others are ``inconsistent``); then the
    anchor whose leave-one-out residual (its chainage against the map through the other
-   anchors) is largest is dropped as an ``outlier`` while it exceeds ``outlier_m +
-   outlier_rel x`` the span between its neighbours; the map is rebuilt through the
-   anchors left, and steps 3-4 repeat until the matches no longer change.
+   anchors) is furthest beyond ``outlier_m + outlier_rel x L`` (:class:`AlignParams`)
+   is dropped as an ``outlier``, until none is; the map is rebuilt through the anchors
+   left, and steps 3-4 repeat (the outliers judged afresh) until the matches no longer
+   change (at most 8 passes).
 
 The map is exact at every anchor; between anchors it is linear, each span having its
 own scale (chainage per run metre; a scale further than ``flag_scale`` from 1 is
@@ -468,9 +469,11 @@ class AlignParams:
     - ``max_scale_error`` (0.1): the coarse fit searches scales within ``1 +-`` it.
     - ``angle_tolerance_deg`` (20 deg): angle gate (both angles known).
     - ``direction_tolerance_deg`` (45 deg): scale of the direction's (capped) cost.
-    - ``outlier_m`` (0.2 m), ``outlier_rel`` (0.01): an anchor is an outlier when its
-      leave-one-out residual exceeds ``outlier_m + outlier_rel x`` the span between
-      its two neighbours.
+    - ``outlier_m`` (0.2 m), ``outlier_rel`` (0.05): an anchor is an outlier when its
+      leave-one-out residual exceeds ``outlier_m + outlier_rel x L``, ``L = L1 L2 /
+      (L1 + L2)`` for spans L1, L2 on either side (an end anchor: its one span), so
+      that a change of scale at the anchor by less than ``outlier_rel`` never makes
+      it one.
     - ``flag_scale`` (0.03): spans with ``|scale - 1|`` above it are flagged.
     - ``min_extrapolation_m`` (10 m): beyond the first (last) anchor the map goes on
       with the scale from that anchor to the nearest anchor at least this much chainage
@@ -484,7 +487,7 @@ class AlignParams:
     angle_tolerance_deg: float = 20.0
     direction_tolerance_deg: float = 45.0
     outlier_m: float = 0.2
-    outlier_rel: float = 0.01
+    outlier_rel: float = 0.05
     flag_scale: float = 0.03
     min_extrapolation_m: float = 10.0
 
@@ -962,9 +965,11 @@ def align(
         ax, ay = cx[keep], cy[keep]
         while len(ids) >= 3:
             loo = _loo(ax, ay, p.min_extrapolation_m)
+            # the residual a scale change of outlier_rel at the anchor would give
+            gaps = np.diff(ay)
             span = np.empty(len(ids))
-            span[1:-1] = ay[2:] - ay[:-2]
-            span[0], span[-1] = ay[1] - ay[0], ay[-1] - ay[-2]
+            span[1:-1] = gaps[:-1] * gaps[1:] / (gaps[:-1] + gaps[1:])
+            span[0], span[-1] = gaps[0], gaps[-1]
             excess = np.abs(loo) - (p.outlier_m + p.outlier_rel * span)
             k = int(np.argmax(excess))
             if not excess[k] > 0:
