@@ -2,7 +2,7 @@
 
 Each run is simulated, recorded by the golden model, written, decoded and analysed with
 its truth exactly as ``bench/accuracy.py`` does (its :class:`RunSpec` and pipeline
-loader). References are made from the truth:
+pipeline). References are made from the truth:
 
 - ``markers``: above-ground markers every ``marker_every_m`` metres of true distance,
   located by their passage time (the truth's time at that distance, plus a uniform
@@ -45,7 +45,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from accuracy import PAPER_CIRCUIT, RunSpec, _pipeline
+from accuracy import PAPER_CIRCUIT, RunSpec
 
 from odoscope.host.alignment import (
     Alignment,
@@ -60,6 +60,7 @@ from odoscope.host.reader import read_image
 from odoscope.host.truth import Truth
 from odoscope.sim import golden
 from odoscope.sim.pig import simulate_run
+from odoscope.sim.pipeline import load_pipeline
 
 __all__ = ["RefSpec", "Row", "analyse", "measure_alignment", "measure_run", "references",
            "section"]
@@ -119,7 +120,7 @@ class Row:
 def analyse(spec: RunSpec) -> tuple[AnalysisResult, Truth]:
     """Simulate, record, write, decode and analyse one run as ``bench/accuracy.py``'s
     ``run_one`` does; the analysis (with truth) and the truth."""
-    pipeline = _pipeline(spec)
+    pipeline = load_pipeline(spec.circuit)
     run = simulate_run(pipeline, laps=spec.laps, n_odometers=spec.odometers,
                        sampling_mm=spec.sampling_mm, slip=spec.slip, seed=spec.seed)
     records = golden.run(run.header, run.counts, run.imu)
