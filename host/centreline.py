@@ -608,8 +608,9 @@ def lap_closure(c: Centreline, lap: Sequence[int] | np.ndarray) -> LapClosure:
 @dataclass(frozen=True, eq=False)
 class CentrelineReport:
     """The centreline of an analysis: ``centreline``, ``source`` of its distance
-    (``"robust"`` or ``"cnts"``), ``errors`` against the truth (None without truth
-    positions) and ``closure`` (None unless the run has more than one lap)."""
+    (``"robust"``, ``"cnts"`` or the caller's name for its own distance), ``errors``
+    against the truth (None without truth positions) and ``closure`` (None unless the
+    run has more than one lap)."""
 
     centreline: Centreline
     source: str
@@ -635,12 +636,16 @@ class CentrelineReport:
 
 def analysis_centreline(result: AnalysisResult, truth: Truth | None = None, *,
                         anchors: Sequence[Sequence[float]] | np.ndarray | None = None,
+                        distance_m: Sequence[float] | np.ndarray | None = None,
+                        distance_source: str = "given",
                         rule: str = "euler") -> CentrelineReport | None:
     """The centreline of an analysis: the bend-corrected distance (``result.robust``,
-    else CntS) with the records' IMU yaw and pitch (stale samples interpolated), its
-    errors against ``truth`` when that has positions, and the lap closure when
-    ``result.lap`` holds more than one lap. None when the analysis has no sample or no
-    valid IMU sample. Raises ``ValueError`` for bad anchors or rule."""
+    else CntS; or ``distance_m`` (M,), e.g. an aligned distance, reported as
+    ``distance_source``) with the records' IMU yaw and pitch (stale samples
+    interpolated), its errors against ``truth`` when that has positions, and the lap
+    closure when ``result.lap`` holds more than one lap. None when the analysis has no
+    sample or no valid IMU sample. Raises ``ValueError`` for bad anchors, rule or
+    ``distance_m`` (see :func:`centreline`)."""
     d = result.distance
     if d.n_samples == 0:
         return None
@@ -651,8 +656,11 @@ def analysis_centreline(result: AnalysisResult, truth: Truth | None = None, *,
     if not np.any(valid & np.isfinite(yaw) & np.isfinite(pitch)):
         return None
     robust = result.robust
-    dist, source = ((robust.distance_m, "robust") if robust is not None
-                    else (d.cnts_m, "cnts"))
+    if distance_m is not None:
+        dist, source = np.asarray(distance_m, dtype=np.float64), str(distance_source)
+    else:
+        dist, source = ((robust.distance_m, "robust") if robust is not None
+                        else (d.cnts_m, "cnts"))
     c = centreline(dist, yaw, pitch, valid, anchors=anchors, rule=rule)
     errors = (centreline_errors(c, truth, d.time_s)
               if truth is not None and truth.position_m is not None and len(truth.time_s)

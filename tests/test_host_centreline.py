@@ -9,6 +9,8 @@ import math
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from odoscope.host.centreline import (
     analysis_centreline,
@@ -122,6 +124,22 @@ def test_an_elbow_in_an_oblique_plane_is_exact_with_the_arc_rule():
     assert np.max(np.abs(c.position_m - pos)) < 1e-8
     e = centreline(s, yaw, pitch)  # euler: second order, close on 2 mm steps
     assert np.max(np.abs(e.position_m - pos)) < 1e-4
+
+
+@settings(max_examples=60, deadline=None)
+@given(heading=st.floats(-180, 180), elevation=st.floats(-60, 60),
+       direction=st.floats(0, 360), angle=st.floats(1, 180), radius=st.floats(0.2, 30),
+       n=st.integers(2, 300))
+def test_any_planar_arc_is_exact_with_the_arc_rule(heading, elevation, direction, angle,
+                                                    radius, n):
+    pipe = Pipeline("arc", (Section("elbow", angle_deg=angle, radius_m=radius,
+                                    direction_deg=direction),),
+                    start_heading_deg=heading, start_elevation_deg=elevation)
+    s = np.linspace(0.0, pipe.length_m, n)
+    pos, t, _, _ = pipe.frame(s)
+    yaw, pitch = euler_of(t)
+    c = centreline(s, yaw, pitch, rule="arc")
+    assert np.max(np.abs(c.position_m - pos)) < 1e-9 * max(1.0, radius)
 
 
 def test_tool_axis_is_the_simulators_convention():
@@ -416,3 +434,7 @@ def test_the_centreline_of_an_analysis_follows_the_simulated_circuit(tmp_path):
     json.dumps(d, allow_nan=False)
     assert d["distance"] == "robust" and d["samples"] == c.n_samples
     assert analysis_centreline(result, None).errors is None
+    own = analysis_centreline(result, run.truth, distance_m=result.distance.truth_m,
+                              distance_source="true")
+    assert own.source == "true"
+    assert own.errors.stats["3d"]["max_m"] < rep.errors.stats["3d"]["max_m"]
