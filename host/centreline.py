@@ -316,7 +316,7 @@ class Centreline:
             err.plot(d, errors.horizontal_m[keep], lw=0.9,
                      label=f"horizontal (max {errors.stats['horizontal']['max_m']:.3f} m)")
             err.plot(d, errors.vertical_m[keep], lw=0.9,
-                     label=f"vertical (max |.| {errors.stats['vertical']['max_m']:.3f} m)")
+                     label=f"vertical (largest {errors.stats['vertical']['max_m']:.3f} m)")
             err.axhline(0.0, color="grey", lw=0.6)
             err.set_xlabel("distance (m)")
             err.set_ylabel("error (m)")
