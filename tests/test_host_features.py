@@ -375,3 +375,28 @@ def test_true_clock_on_a_horizontal_line_is_the_azimuth():
     pipe = load_pipeline("paper-test-circuit")
     for az in (0.0, 90.0, 180.0, 270.0):
         assert feature_accuracy.true_clock_deg(pipe, 1.0, az) == pytest.approx(clock_deg(az))
+
+
+def test_true_clock_on_a_twisted_line_agrees_with_the_simulated_imu_roll():
+    """After an out-of-plane bend and a bend in the tilted plane the pipeline frame is no
+    longer level. A wheel at tool angle 0 with the tool rolled to the side at azimuth
+    ``az`` sits on that side; the detector turns the simulator's IMU roll of that tool
+    into the clock position, which must be the bench's true clock position."""
+    import feature_accuracy
+
+    from odoscope.sim.pig import _euler_deg
+    from odoscope.sim.pipeline import Pipeline, Section
+
+    pipe = Pipeline("twisted", (Section("straight", length_m=1.0),
+                                Section("elbow", angle_deg=30.0, radius_m=1.0,
+                                        direction_deg=90.0),
+                                Section("elbow", angle_deg=60.0, radius_m=1.0,
+                                        direction_deg=0.0),
+                                Section("straight", length_m=2.0)))
+    s = pipe.length_m - 1.0
+    _, t, e1, e2 = pipe.frame(np.array([s]))
+    assert abs(float(e1[0, 2])) > 0.1  # the frame has twisted away from level
+    for az in (0.0, 45.0, 90.0, 200.0, 270.0):
+        roll, _, _ = _euler_deg(t, e1, e2, np.radians([az]))
+        assert feature_accuracy.true_clock_deg(pipe, s, az) == \
+            pytest.approx(clock_deg(float(roll[0])), abs=1e-6)
