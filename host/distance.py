@@ -25,8 +25,6 @@ time base of ``Truth.time_s``).
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import numpy as np
 
 from .format import SessionHeader, Status
@@ -46,7 +44,6 @@ _WRAP = 1 << 32
 _HALF = 1 << 31
 
 
-@dataclass
 class DistanceErrors:
     """Distances against the truth. Errors are signed, measured minus true (negative:
     distance lost to slip); the paper quotes the magnitude of the relative error.
@@ -58,19 +55,37 @@ class DistanceErrors:
       "best long counter"); ``best_cntl_error_pct`` its error.
     - ``truth_last_m``: the truth at the last sample's time; ``cnts_error_last_pct`` and
       ``cntl_error_last_pct`` (N,) compare with it instead (no tail after the last sample).
-    - ``cnts_error_m`` (M,), ``cntl_error_m`` (M, N): error at every sample, metres.
+    - ``cnts_error_m`` (M,): CntS error at every sample, metres; ``cntl_error_m`` (M, N):
+      each CntL's, computed on access from the :class:`Distances` (an (M, N) float64
+      array: :meth:`cntl_error_column` gives one odometer's without it).
     """
 
-    truth_total_m: float
-    cnts_error_pct: float
-    cntl_error_pct: np.ndarray
-    best_odometer: int
-    best_cntl_error_pct: float
-    truth_last_m: float
-    cnts_error_last_pct: float
-    cntl_error_last_pct: np.ndarray
-    cnts_error_m: np.ndarray
-    cntl_error_m: np.ndarray
+    def __init__(self, *, truth_total_m: float, cnts_error_pct: float,
+                 cntl_error_pct: np.ndarray, best_odometer: int, best_cntl_error_pct: float,
+                 truth_last_m: float, cnts_error_last_pct: float,
+                 cntl_error_last_pct: np.ndarray, cnts_error_m: np.ndarray,
+                 dist: Distances) -> None:
+        self.truth_total_m = truth_total_m
+        self.cnts_error_pct = cnts_error_pct
+        self.cntl_error_pct = cntl_error_pct
+        self.best_odometer = best_odometer
+        self.best_cntl_error_pct = best_cntl_error_pct
+        self.truth_last_m = truth_last_m
+        self.cnts_error_last_pct = cnts_error_last_pct
+        self.cntl_error_last_pct = cntl_error_last_pct
+        self.cnts_error_m = cnts_error_m
+        self._dist = dist
+
+    def cntl_error_column(self, i: int) -> np.ndarray:
+        """(M,) error of odometer ``i``'s CntL at every sample, metres (column ``i`` of
+        :attr:`cntl_error_m`, bit for bit)."""
+        d = self._dist
+        return d.cntl_column(i) - d.truth_m
+
+    @property
+    def cntl_error_m(self) -> np.ndarray:
+        d = self._dist
+        return d.cntl_m - d.truth_m[:, None]
 
     def to_dict(self) -> dict:
         """JSON-ready summary (per-sample arrays reduced to their extremes)."""
@@ -87,53 +102,171 @@ class DistanceErrors:
             "cnts_error_at_last_sample_pct": self.cnts_error_last_pct,
             "cntl_error_at_last_sample_pct": [float(x) for x in self.cntl_error_last_pct],
             "cnts_worst_error_m": worst(self.cnts_error_m),
-            "cntl_worst_error_m": [worst(self.cntl_error_m[:, i])
-                                   for i in range(self.cntl_error_m.shape[1])],
+            "cntl_worst_error_m": [worst(self.cntl_error_column(i))
+                                   for i in range(self._dist.n_odometers)],
         }
 
 
-@dataclass
 class Distances:
     """Per-sample distances of M records and N odometers (records in ``sample_index``
     order).
 
-    - ``sd_m``: Sd in metres; ``counts_per_m`` (N,); ``enabled`` (N,) bool.
-    - ``sample_index`` (M,), ``position`` (M,) int64; ``time_s`` (M,) seconds since arm.
+    Stored: ``sd_m`` (Sd in metres), ``counts_per_m`` (N,), ``enabled`` (N,) bool,
+    ``time_s`` (M,) seconds since arm, ``cnts_m`` (M,) = position x sd_m, ``truth_m``
+    (M,) the true centreline distance at each sample from the truth's start (None
+    without truth) and ``errors`` (:class:`DistanceErrors` or None). The rest is
+    computed on access, bit for bit as a stored array would hold it, from views of the
+    records' fields (no copy; the records must not be modified):
+
+    - ``sample_index`` (M,), ``position`` (M,) int64;
     - ``counts`` (M, N) int64: unwrapped long counters; ``cntl_m`` (M, N) = counts /
-      counts_per_m; ``cnts_m`` (M,) = position x sd_m.
+      counts_per_m;
     - ``dpos`` (M,) int64: position step from the previous record (the first from 0);
-      ``ds_m`` = dpos x sd_m.
+      ``ds_m`` = dpos x sd_m;
     - ``displacement_m`` (M, N): each odometer's displacement since the previous record
-      (the first from 0, arm), metres.
-    - ``gap`` (M,) int64: sampling events missing just before each record.
+      (the first from 0, arm), metres;
+    - ``gap`` (M,) int64: sampling events missing just before each record;
     - ``reverse``, ``overflow``, ``qep_error``, ``imu_stale`` (M,) bool: status flags.
-    - ``truth_m`` (M,): true centreline distance at each sample, from the truth's start
-      (None without truth); ``errors``: :class:`DistanceErrors` or None.
+
+    The (M, N) arrays cost 8 M N bytes per access: :meth:`cntl_column`,
+    :meth:`counts_column` and :meth:`displacement` give one odometer or a block of
+    rows without them (docs/analysis.md, "At scale").
     """
 
-    sd_m: float
-    counts_per_m: np.ndarray
-    enabled: np.ndarray
-    sample_index: np.ndarray
-    position: np.ndarray
-    time_s: np.ndarray
-    counts: np.ndarray
-    cntl_m: np.ndarray
-    cnts_m: np.ndarray
-    dpos: np.ndarray
-    ds_m: np.ndarray
-    displacement_m: np.ndarray
-    gap: np.ndarray
-    reverse: np.ndarray
-    overflow: np.ndarray
-    qep_error: np.ndarray
-    imu_stale: np.ndarray
-    truth_m: np.ndarray | None = None
-    errors: DistanceErrors | None = None
+    def __init__(self, *, sd_m: float, counts_per_m: np.ndarray, enabled: np.ndarray,
+                 records: np.ndarray, n_odometers: int, time_s: np.ndarray,
+                 cnts_m: np.ndarray) -> None:
+        m = len(records)
+        self.sd_m = sd_m
+        self.counts_per_m = counts_per_m
+        self.enabled = enabled
+        self.time_s = time_s
+        self.cnts_m = cnts_m
+        self.truth_m: np.ndarray | None = None
+        self.errors: DistanceErrors | None = None
+        self._long = np.asarray(records["long"]).reshape(m, n_odometers)
+        self._sidx = records["sample_index"]
+        self._pos = records["position"]
+        self._status = records["status"]
+        # totals from the exact integer sums of the steps (= the last unwrapped count)
+        self._totals = np.array([int(self._steps_column(i).sum()) if m else 0
+                                 for i in range(n_odometers)], dtype=np.int64)
+
+    # -- per-sample scalars -----------------------------------------------------------
+
+    @property
+    def sample_index(self) -> np.ndarray:
+        return self._sidx.astype(np.int64)
+
+    @property
+    def position(self) -> np.ndarray:
+        return self._pos.astype(np.int64)
+
+    @property
+    def dpos(self) -> np.ndarray:
+        if not self.n_samples:
+            return np.zeros(0, np.int64)
+        return np.diff(self.position, prepend=0)
+
+    @property
+    def ds_m(self) -> np.ndarray:
+        return self.dpos * self.sd_m
+
+    @property
+    def gap(self) -> np.ndarray:
+        if not self.n_samples:
+            return np.zeros(0, np.int64)
+        return np.maximum(np.diff(self.sample_index, prepend=-1) - 1, 0)
+
+    def _flag(self, flag: Status) -> np.ndarray:
+        return (self._status.astype(np.int64) & flag) != 0
+
+    @property
+    def reverse(self) -> np.ndarray:
+        return self._flag(Status.REVERSE)
+
+    @property
+    def overflow(self) -> np.ndarray:
+        return self._flag(Status.OVERFLOW)
+
+    @property
+    def qep_error(self) -> np.ndarray:
+        return self._flag(Status.QEP_ERROR)
+
+    @property
+    def imu_stale(self) -> np.ndarray:
+        return self._flag(Status.IMU_STALE)
+
+    # -- per odometer -----------------------------------------------------------------
+
+    def _steps_column(self, i: int, rows: slice = slice(None)) -> np.ndarray:
+        """Count steps of odometer ``i`` from the previous record (the first from 0),
+        int64, for ``rows`` (a slice with step 1)."""
+        a, b, _ = rows.indices(self.n_samples)
+        b = max(a, b)
+        raw = self._long[max(a - 1, 0) : b, i].astype(np.int64)
+        if a == 0:
+            out = np.empty(len(raw), np.int64)
+            if len(raw):
+                out[0] = raw[0]
+                out[1:] = (np.diff(raw) + _HALF) % _WRAP - _HALF
+            return out
+        return (np.diff(raw) + _HALF) % _WRAP - _HALF
+
+    def steps(self, rows: slice = slice(None), columns: np.ndarray | None = None
+              ) -> np.ndarray:
+        """(rows, odometers) int64 count steps from the previous record (the first record
+        from 0); ``columns`` selects odometers (indices or a bool mask, default all)."""
+        cols = np.arange(self.n_odometers)[columns] if columns is not None \
+            else np.arange(self.n_odometers)
+        a, b, _ = rows.indices(self.n_samples)
+        out = np.empty((max(b - a, 0), len(cols)), np.int64)
+        for j, i in enumerate(cols):
+            out[:, j] = self._steps_column(int(i), rows)
+        return out
+
+    def displacement(self, rows: slice = slice(None), columns: np.ndarray | None = None
+                     ) -> np.ndarray:
+        """Rows ``rows`` and odometers ``columns`` of :attr:`displacement_m`, bit for bit."""
+        cpm = self.counts_per_m if columns is None else self.counts_per_m[columns]
+        return self.steps(rows, columns) / cpm
+
+    def counts_column(self, i: int) -> np.ndarray:
+        """(M,) int64: column ``i`` of :attr:`counts`."""
+        return np.cumsum(self._steps_column(i))
+
+    def cntl_column(self, i: int) -> np.ndarray:
+        """(M,) float64: column ``i`` of :attr:`cntl_m`, bit for bit."""
+        return self.counts_column(i) / self.counts_per_m[i]
+
+    def cntl_at(self, rows: np.ndarray) -> np.ndarray:
+        """(len(rows), N): the rows ``rows`` (indices) of :attr:`cntl_m`, bit for bit."""
+        idx = np.asarray(rows, dtype=np.int64)
+        out = np.empty((len(idx), self.n_odometers), np.float64)
+        for i in range(self.n_odometers):
+            out[:, i] = self.counts_column(i)[idx] / self.counts_per_m[i]
+        return out
+
+    @property
+    def counts(self) -> np.ndarray:
+        out = np.empty((self.n_samples, self.n_odometers), np.int64)
+        for i in range(self.n_odometers):
+            out[:, i] = self.counts_column(i)
+        return out
+
+    @property
+    def cntl_m(self) -> np.ndarray:
+        return self.counts / self.counts_per_m
+
+    @property
+    def displacement_m(self) -> np.ndarray:
+        return self.displacement()
+
+    # -- totals -----------------------------------------------------------------------
 
     @property
     def n_samples(self) -> int:
-        return len(self.sample_index)
+        return len(self.time_s)
 
     @property
     def n_odometers(self) -> int:
@@ -154,7 +287,7 @@ class Distances:
         """Each odometer's CntL at the last sample, (N,)."""
         if not self.n_samples:
             return np.zeros(self.n_odometers)
-        return self.cntl_m[-1].copy()
+        return self._totals / self.counts_per_m
 
     @property
     def best_odometer(self) -> int:
@@ -212,47 +345,24 @@ def truth_step_at(truth: Truth, time_s: np.ndarray) -> np.ndarray:
     return np.clip(i, 0, len(truth.time_s) - 1)
 
 
-def _unwrap_counts(long: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """(unwrapped long counters (M, N) int64, steps from the previous record (M, N),
-    the first from 0)."""
-    raw = long.astype(np.int64)
-    step = np.empty_like(raw)
-    if len(raw):
-        step[0] = raw[0]
-        step[1:] = (np.diff(raw, axis=0) + _HALF) % _WRAP - _HALF
-    return np.cumsum(step, axis=0), step
-
-
 def distances(header: SessionHeader, records: np.ndarray, truth: Truth | None = None
               ) -> Distances:
     """CntL of every odometer and CntS at every record, and their errors against
     ``truth`` when given.
 
     ``records`` must be sorted by ``sample_index`` without repeats (see
-    :func:`unique_records`). Long counters of disabled odometers are converted like the
+    :func:`unique_records`); the result keeps views of its fields, so they must not be
+    modified afterwards. Long counters of disabled odometers are converted like the
     others; they are only left out of :attr:`Distances.best_odometer`.
     """
     n = header.n_odometers
     cpm = np.asarray(header.counts_per_m, dtype=np.float64)
     enabled = np.array([bool(header.enable_mask >> i & 1) for i in range(n)])
     sd_m = header.sampling_distance_m
-    m = len(records)
-    long = np.asarray(records["long"]).reshape(m, n)
-    counts, step = _unwrap_counts(long)
-    position = records["position"].astype(np.int64)
-    dpos = np.diff(position, prepend=0) if m else np.zeros(0, np.int64)
-    sidx = records["sample_index"].astype(np.int64)
-    gap = np.maximum(np.diff(sidx, prepend=-1) - 1, 0) if m else np.zeros(0, np.int64)
-    status = records["status"].astype(np.int64)
     time_s = sample_times(header, records)
-    d = Distances(
-        sd_m=sd_m, counts_per_m=cpm, enabled=enabled, sample_index=sidx,
-        position=position, time_s=time_s, counts=counts, cntl_m=counts / cpm,
-        cnts_m=position * sd_m, dpos=dpos, ds_m=dpos * sd_m, displacement_m=step / cpm,
-        gap=gap, reverse=(status & Status.REVERSE) != 0,
-        overflow=(status & Status.OVERFLOW) != 0,
-        qep_error=(status & Status.QEP_ERROR) != 0,
-        imu_stale=(status & Status.IMU_STALE) != 0)
+    d = Distances(sd_m=sd_m, counts_per_m=cpm, enabled=enabled, records=records,
+                  n_odometers=n, time_s=time_s,
+                  cnts_m=records["position"].astype(np.int64) * sd_m)
     if truth is not None and len(truth.time_s):
         d.truth_m = truth_at(truth, time_s, truth.distance_m) - float(truth.distance_m[0])
         d.errors = _errors(d, truth)
@@ -281,5 +391,5 @@ def _errors(d: Distances, truth: Truth) -> DistanceErrors:
         cnts_error_last_pct=float(_pct(d.cnts_total_m, last)),
         cntl_error_last_pct=np.asarray(_pct(cntl, last), dtype=float),
         cnts_error_m=d.cnts_m - d.truth_m,
-        cntl_error_m=d.cntl_m - d.truth_m[:, None],
+        dist=d,
     )

@@ -1542,10 +1542,18 @@ def read_image(path: str | Path, session: int | None = None, *, layout: str | No
     if chosen is None or (chosen.header is None and chosen.data_pages == 0):
         raise FormatError(f"{path}: no intact session header and no intact data page "
                           f"({report.summary()})")
-    chunks = list(scan.iter_records(chosen))
     n = odometers_for_record_size(chosen.record_size) if chosen.record_size else 1
-    records = np.concatenate(chunks) if chunks else np.zeros(0, record_layout(n).dtype)
-    order = np.argsort(records["sample_index"], kind="stable")
-    if np.any(order != np.arange(len(order))):
-        records = records[order]
+    dtype = record_layout(n).dtype
+    rows = chosen._rows
+    total = int(rows["record_count"].astype(np.int64).sum()) if rows is not None else 0
+    # filled in place: the chunks and their concatenation never coexist
+    records = np.empty(total, dtype)
+    filled = 0
+    for chunk in scan.iter_records(chosen):
+        records[filled : filled + len(chunk)] = chunk
+        filled += len(chunk)
+    records = records[:filled]
+    idx = records["sample_index"]
+    if len(idx) > 1 and np.any(idx[1:] < idx[:-1]):
+        records = records[np.argsort(idx, kind="stable")]
     return Image(chosen.header, records, report, scan.sessions, chosen)
