@@ -96,7 +96,7 @@ def plot_long_counters(result: AnalysisResult, path: str | Path) -> Path:
         label = f"CntL {LETTERS[i]}: {d.cntl_total_m[i]:.2f} m"
         if not d.enabled[i]:
             label += " (disabled)"
-        ax.plot(*envelope(d.cnts_m, d.cntl_m[:, i]), lw=1.2, label=label)
+        ax.plot(*envelope(d.cnts_m, d.cntl_column(i)), lw=1.2, label=label)
     ax.plot(*envelope(d.cnts_m, d.cnts_m), "k--", lw=0.8, label=f"CntS: {d.cnts_total_m:.2f} m")
     if d.errors is not None:
         ax.axhline(d.errors.truth_total_m, color="grey", lw=0.6, ls=":",
@@ -135,6 +135,7 @@ def plot_curvature_laps(result: AnalysisResult, path: str | Path, *,
     laps = [row["lap"] for row in result.laps] or [0]
     pages = [laps[i : i + laps_per_figure] for i in range(0, len(laps), laps_per_figure)]
     out = []
+    ds = d.ds_m  # computed on access: once
     for page_no, page in enumerate(pages):
         rows = len(page)
         fig = _figure(10, 1.9 * rows + 0.8)
@@ -143,7 +144,7 @@ def plot_curvature_laps(result: AnalysisResult, path: str | Path, *,
             sel = np.flatnonzero(result.lap == lap)
             if len(sel):
                 s = d.cnts_m[sel]
-                lo, hi = float(s.min() - d.ds_m[sel[0]]), float(s.max())
+                lo, hi = float(s.min() - ds[sel[0]]), float(s.max())
                 ax.plot(*envelope(s, p.k[sel]), color="tab:blue", lw=0.5, alpha=0.45,
                         label="K raw")
                 ax.plot(*envelope(s, p.k_smooth[sel]), color="tab:blue", lw=1.1,
@@ -223,7 +224,7 @@ def plot_distance_errors(result: AnalysisResult, path: str | Path) -> Path:
     fig = _figure(9, 4.5)
     ax = fig.add_subplot()
     for i in range(d.n_odometers):
-        ax.plot(*envelope(d.truth_m, d.errors.cntl_error_m[:, i]), lw=1.0,
+        ax.plot(*envelope(d.truth_m, d.errors.cntl_error_column(i)), lw=1.0,
                 label=f"CntL {LETTERS[i]} ({d.errors.cntl_error_pct[i]:+.2f} %)")
     ax.plot(*envelope(d.truth_m, d.errors.cnts_error_m), "k", lw=1.4,
             label=f"CntS ({d.errors.cnts_error_pct:+.2f} %)")

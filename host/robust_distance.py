@@ -46,6 +46,7 @@ distance as much as the long counters.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 from numbers import Real
 
@@ -130,6 +131,20 @@ def _solve(g: np.ndarray, x: np.ndarray, w: np.ndarray) -> tuple[np.ndarray, np.
     return c, ok
 
 
+#: Rows of one block of :func:`fit_samples` (its temporaries are a few dozen arrays of
+#: this many rows by N wheels); blocks overlap by twice the half window.
+BLOCK = 1 << 15
+
+
+def _dot_rows(c: np.ndarray, gt: np.ndarray) -> np.ndarray:
+    """``c @ gt`` for a block of rows, row by row the same bits whatever the number of
+    rows (a single row would go through the matrix-vector kernel, whose rounding can
+    differ from the matrix-matrix one: it is computed as two)."""
+    if len(c) == 1:
+        return (np.concatenate([c, c]) @ gt)[:1]
+    return c @ gt
+
+
 def fit_samples(
     displacements: np.ndarray,
     angles_rad: np.ndarray,
@@ -140,6 +155,7 @@ def fit_samples(
     tolerance_rel: float = 0.01,
     kr_tolerance: float = 0.05,
     window: int = 15,
+    block: int = BLOCK,
 ) -> RobustFit:
     """The robust fit of the module docstring on raw per-sample displacements.
 
@@ -151,17 +167,28 @@ def fit_samples(
         max_kr: largest physical ``K r``; tolerance_counts, tolerance_rel: tau;
         kr_tolerance: largest deviation of a three-wheel ``w`` from the reference;
         window: odd number of samples of the reference's running median.
+        block: rows fitted at a time (memory: a few dozen (block, N) arrays); the result
+            does not depend on it (blocks overlap by ``2 (window // 2)`` rows, all the
+            running medians see).
 
     Raises:
         ValueError: on a bad shape, fewer than three distinct angles, or a bad setting.
     """
-    mk, tc, tr, kt, win = _check(max_kr, tolerance_counts, tolerance_rel, kr_tolerance,
-                                 window)
+    settings = _check(max_kr, tolerance_counts, tolerance_rel, kr_tolerance, window)
+    if isinstance(block, bool) or not isinstance(block, int) or block < 1:
+        raise ValueError(f"block must be a positive integer, not {block!r}")
     d = np.asarray(displacements, dtype=np.float64)
     if d.ndim != 2 or d.shape[1] < 3:
         raise ValueError(f"displacements must have shape (M, N) with N >= 3, got shape "
                          f"{d.shape}")
-    m, n = d.shape
+    g, cpm = _geometry(angles_rad, counts_per_m, d.shape[1])
+    if not np.all(np.isfinite(d)):
+        raise ValueError("displacements must be finite")
+    return _fit_blocks(lambda a, b: d[a:b], d.shape[0], g, cpm, settings, block)
+
+
+def _geometry(angles_rad: np.ndarray, counts_per_m: np.ndarray | float, n: int
+              ) -> tuple[np.ndarray, np.ndarray]:
     theta = np.asarray(angles_rad, dtype=np.float64)
     if theta.shape != (n,) or not np.all(np.isfinite(theta)):
         raise ValueError(f"angles_rad must hold {n} finite angles, got shape {theta.shape}")
@@ -171,34 +198,63 @@ def fit_samples(
     cpm = np.broadcast_to(np.asarray(counts_per_m, dtype=np.float64), (n,))
     if not np.all(np.isfinite(cpm) & (cpm > 0)):
         raise ValueError("counts_per_m must be positive and finite")
-    if not np.all(np.isfinite(d)):
-        raise ValueError("displacements must be finite")
+    return g, cpm
 
+
+def _fit_blocks(rows: Callable[[int, int], np.ndarray], m: int, g: np.ndarray,
+                cpm: np.ndarray, settings: tuple[float, float, float, float, int],
+                block: int) -> RobustFit:
+    """:func:`fit_samples` over ``m`` rows fetched ``rows(a, b)`` block by block."""
+    n = g.shape[0]
+    out = RobustFit(s0=np.empty(m), kr=np.empty(m), phi=np.empty(m),
+                    confidence=np.empty(m), rejected=np.empty((m, n), bool),
+                    carried=np.empty(m, bool), limit_hit=np.empty(m, bool),
+                    no_reference=np.empty(m, bool))
+    over_lap = 2 * (settings[4] // 2)
+    for a in range(0, m, block):
+        b = min(a + block, m)
+        lo, hi = max(a - over_lap, 0), min(b + over_lap, m)
+        part = _fit(rows(lo, hi), g, cpm, *settings)
+        inner = slice(a - lo, b - lo)
+        for name in ("s0", "kr", "phi", "confidence", "rejected", "carried", "limit_hit",
+                     "no_reference"):
+            getattr(out, name)[a:b] = getattr(part, name)[inner]
+    return out
+
+
+def _fit(d: np.ndarray, g: np.ndarray, cpm: np.ndarray, mk: float, tc: float, tr: float,
+         kt: float, win: int) -> RobustFit:
+    """The fit of consecutive rows ``d`` (the running medians see only these rows)."""
+    m, n = d.shape
+    gt = g.T
     total = d.sum(axis=1)
     sign = np.where(total < 0, -1.0, 1.0)
     x = d * sign[:, None]
     moved = np.any(d != 0.0, axis=1)
     q = tc / cpm  # (N,) quantisation part of tau
 
-    # ---- 1. trimmed fit
+    # ---- 1. trimmed fit: a row's fit changes only when it drops a wheel, so only the
+    # rows that dropped one are fitted again
     active = np.ones((m, n), dtype=np.float64)
     limit = np.zeros(m, bool)
+    c, ok = _solve(g, x, active)
+    todo = np.arange(m)
     for _ in range(n - 2):
-        c, ok = _solve(g, x, active)
-        resid = x - c @ g.T
-        tau = q[None, :] + tr * np.abs(c[:, :1])
-        kr = np.hypot(c[:, 1], c[:, 2]) / np.where(c[:, 0] > 0, c[:, 0], np.inf)
-        over = (c[:, 0] <= 0) | (kr > mk)
-        limit |= over & moved
-        score = np.where(active > 0, resid / tau, np.inf)
+        ct = c[todo]
+        resid = x[todo] - _dot_rows(ct, gt)
+        tau = q[None, :] + tr * np.abs(ct[:, :1])
+        kr = np.hypot(ct[:, 1], ct[:, 2]) / np.where(ct[:, 0] > 0, ct[:, 0], np.inf)
+        over = (ct[:, 0] <= 0) | (kr > mk)
+        limit[todo] |= over & moved[todo]
+        score = np.where(active[todo] > 0, resid / tau, np.inf)
         low = score.min(axis=1) < -1.0
-        drop = moved & ok & (active.sum(axis=1) > 3) & (low | over)
+        drop = moved[todo] & ok[todo] & (active[todo].sum(axis=1) > 3) & (low | over)
         if not drop.any():
             break
-        rows = np.flatnonzero(drop)
-        active[rows, np.argmin(score[rows], axis=1)] = 0.0
-    c, ok = _solve(g, x, active)
-    resid = x - c @ g.T
+        todo = todo[drop]
+        active[todo, np.argmin(score[drop], axis=1)] = 0.0
+        c[todo], ok[todo] = _solve(g, x[todo], active[todo])
+    resid = x - _dot_rows(c, gt)
     tau = q[None, :] + tr * np.abs(c[:, :1])
     with np.errstate(divide="ignore", invalid="ignore"):
         w = c[:, 1:] / c[:, :1]
@@ -237,7 +293,7 @@ def fit_samples(
         best_n = np.full(len(rows), -1)
         for r, k in zip(refs, known, strict=True):
             wr = np.where(k[rows, None] | no_ref[rows, None], np.nan_to_num(r[rows]), 0.0)
-            p = 1.0 + wr @ g[:, 1:].T  # (R, N) predicted ratio of each wheel
+            p = 1.0 + _dot_rows(wr, g[:, 1:].T)  # (R, N) predicted ratio of each wheel
             est = x[rows] / p
             top = est.max(axis=1)
             keep = est >= top[:, None] - (q[None, :] + tr * np.abs(top)[:, None]) / p
@@ -305,7 +361,7 @@ class RobustDistance:
     """Robust distance of M records and N odometers (records in ``sample_index`` order).
 
     - ``ds_m`` (M,): centreline step of each sample (metres, negative in reverse);
-      ``distance_m`` (M,): its cumulative sum from arm.
+      ``distance_m`` (M,): its cumulative sum from arm (computed on access).
     - ``k`` (M,): curvature 1/m; ``phi`` (M,): tool-frame direction of the centre of
       curvature, radians in [0, 2 pi) (NaN where no wheel moved).
     - ``confidence`` (M,) in [0, 1]; ``rejected`` (M, N) bool (disabled odometers are never
@@ -316,7 +372,6 @@ class RobustDistance:
     """
 
     ds_m: np.ndarray
-    distance_m: np.ndarray
     k: np.ndarray
     phi: np.ndarray
     confidence: np.ndarray
@@ -327,14 +382,21 @@ class RobustDistance:
     used: np.ndarray
     dist: Distances
 
+    def __post_init__(self) -> None:
+        self._total = float(np.cumsum(self.ds_m)[-1]) if len(self.ds_m) else 0.0
+
     @property
     def n_samples(self) -> int:
         return len(self.ds_m)
 
     @property
+    def distance_m(self) -> np.ndarray:
+        return np.cumsum(self.ds_m)
+
+    @property
     def total_m(self) -> float:
         """Distance at the last sample (0 without samples)."""
-        return float(self.distance_m[-1]) if self.n_samples else 0.0
+        return self._total
 
     @property
     def rejected_counts(self) -> np.ndarray:
@@ -421,14 +483,15 @@ def robust_distance(
                          f"{int(used.sum())}")
     m, n = dist.n_samples, dist.n_odometers
     angles = np.radians(np.asarray(header.angle_deg, dtype=np.float64)[used])
-    fit = fit_samples(dist.displacement_m[:, used], angles, dist.counts_per_m[used],
-                      max_kr=max_kr, tolerance_counts=tolerance_counts,
-                      tolerance_rel=tolerance_rel, kr_tolerance=kr_tolerance,
-                      window=window)
+    settings = _check(max_kr, tolerance_counts, tolerance_rel, kr_tolerance, window)
+    g, cpm = _geometry(angles, dist.counts_per_m[used], int(used.sum()))
+    # the displacements block by block: never the whole (M, N) array
+    fit = _fit_blocks(lambda a, b: dist.displacement(slice(a, b), used), m, g, cpm,
+                      settings, BLOCK)
     rejected = np.zeros((m, n), bool)
     rejected[:, used] = fit.rejected
-    ds = fit.s0.copy()
-    confidence = fit.confidence.copy()
+    ds = fit.s0  # the fit is this function's own: no copies
+    confidence = fit.confidence
     bridged = np.zeros(m, bool)
     if bridge_speed_ratio is not None and m > 1:
         dt = np.diff(dist.time_s, prepend=0.0)
@@ -445,7 +508,7 @@ def robust_distance(
         ds[bridged] = np.where(ds[bridged] < 0, -1.0, 1.0) * v_ref[bridged] * dt[bridged]
         confidence[bridged] *= 0.25
     return RobustDistance(
-        ds_m=ds, distance_m=np.cumsum(ds), k=fit.kr / header.odometer_radius_m,
+        ds_m=ds, k=fit.kr / header.odometer_radius_m,
         phi=fit.phi, confidence=confidence, rejected=rejected, carried=fit.carried,
         limit_hit=fit.limit_hit, bridged=bridged, used=used, dist=dist)
 
