@@ -200,12 +200,12 @@ def test_the_coarse_fit_finds_a_run_several_percent_short():
 
 
 def test_angles_keep_a_missed_bend_from_taking_its_neighbour():
-    # reference 1 (90 deg) was missed by the run; a 10 deg run bend 0.3 m away is a
-    # different bend: the angle gate keeps them apart
+    # reference 1 (90 deg) was missed by the run; a 65 deg run bend 0.3 m away is a
+    # different bend: the angle gate (20 deg) keeps them apart
     refs = [Reference("bend", c, angle_deg=g) for c, g in
             ((10.0, 45.0), (20.0, 90.0), (30.0, 45.0), (40.0, 45.0))]
     entries = [RunEntry("bend", x, x, g) for x, g in
-               ((10.0, 45.0), (20.3, 10.0), (30.0, 45.0), (40.0, 45.0))]
+               ((10.0, 45.0), (20.3, 65.0), (30.0, 45.0), (40.0, 45.0))]
     al = align(refs, entries=entries)
     assert al.matched == [(0, 0), (2, 2), (3, 3)]
     assert al.unmatched_entries == (1,)
@@ -261,6 +261,20 @@ def test_a_wrong_marker_time_is_an_outlier_and_leaves_the_map_alone():
     al = align([*good, swapped], time_s=t, distance_m=d)
     assert al.status[-1] == "inconsistent"
     assert len(al.anchors) == len(good)
+
+
+def test_a_match_out_of_order_with_the_markers_is_inconsistent():
+    t, d, _ = run_arrays()
+    refs = [Reference("marker", 100.0, time_s=float(t[10000])),
+            Reference("marker", 110.0, time_s=float(t[11000])),
+            Reference("bend", 100.3, angle_deg=45.0),  # after marker 1 ...
+            Reference("bend", 105.0, angle_deg=45.0)]
+    entries = [RunEntry("bend", 99.9, 99.9, 45.0),  # ... but found before it
+               RunEntry("bend", 105.1, 105.1, 45.0)]
+    al = align(refs, time_s=t, distance_m=d, entries=entries)
+    assert al.status == ("anchor", "anchor", "inconsistent", "anchor")
+    assert al.matched == [(3, 1)] and al.unmatched_entries == (0,)
+    np.testing.assert_allclose(al.anchor_run_m, [100.0, 105.1, 110.0])
 
 
 def test_align_refuses_bad_input():
