@@ -40,8 +40,6 @@ __all__ = [
     "unique_records",
 ]
 
-_WRAP = 1 << 32
-_HALF = 1 << 31
 
 
 class DistanceErrors:
@@ -204,14 +202,16 @@ class Distances:
         int64, for ``rows`` (a slice with step 1)."""
         a, b, _ = rows.indices(self.n_samples)
         b = max(a, b)
-        raw = self._long[max(a - 1, 0) : b, i].astype(np.int64)
+        # the difference of two int32 in int32 arithmetic wraps modulo 2**32 into
+        # [-2**31, 2**31): the step taken modulo 2**32 (counters wrap after ~26 km)
+        raw = self._long[max(a - 1, 0) : b, i].astype(np.int32, copy=False)
         if a == 0:
             out = np.empty(len(raw), np.int64)
             if len(raw):
                 out[0] = raw[0]
-                out[1:] = (np.diff(raw) + _HALF) % _WRAP - _HALF
+                out[1:] = np.diff(raw)
             return out
-        return (np.diff(raw) + _HALF) % _WRAP - _HALF
+        return np.diff(raw).astype(np.int64)
 
     def steps(self, rows: slice = slice(None), columns: np.ndarray | None = None
               ) -> np.ndarray:
