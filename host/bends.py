@@ -133,6 +133,14 @@ class Bend:
     their ``sample_index``. ``imu_turn_deg``: the tool's heading change across the
     bend from the IMU (NaN without IMU data); ``true_start_m``/``true_end_m``: the
     truth's centreline distance at the same points, when known.
+
+    The fused detector (:mod:`odoscope.host.fused_bends`) gives the positions on the
+    distance its caller passes (``odoscope analyze``: the bend-corrected distance, not
+    CntS), with its own conventions for each field (see there), and also fills
+    ``odometer_angle_deg`` (the odometers' angle, ``angle_deg`` being the IMU's there),
+    ``imu_direction_deg`` / ``odometer_direction_deg`` (the two direction estimates,
+    gravity referenced), ``source`` (``"imu+odometers"`` or ``"odometers"``) and
+    ``confidence`` in [0, 1]; this module's detector leaves them NaN / "odometers".
     """
 
     number: int
@@ -154,6 +162,11 @@ class Bend:
     imu_turn_deg: float = float("nan")
     true_start_m: float | None = None
     true_end_m: float | None = None
+    odometer_angle_deg: float = float("nan")
+    imu_direction_deg: float = float("nan")
+    odometer_direction_deg: float = float("nan")
+    source: str = "odometers"
+    confidence: float = float("nan")
 
     @property
     def centre_m(self) -> float:
