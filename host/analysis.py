@@ -11,12 +11,17 @@ an :class:`~odoscope.host.reader.Image` (and optionally the run's
   :func:`odoscope.host.curvature.curvature`), the paper's 20-sample moving average,
   the running median used by the bend detector, the absolute direction phi + IMU roll
   and the bending strain K OD / 2;
-- the bend list (:mod:`odoscope.host.bends`) and, with truth, its match against the
-  known elbows;
+- the bend list: by default the fused list of :mod:`odoscope.host.fused_bends`
+  (odometer curvature for the edges, IMU heading for angle and direction, positions on
+  the bend-corrected distance), or the running-median detector of
+  :mod:`odoscope.host.bends` (``bend_detector="median"``, for comparison); with truth,
+  its match against the known elbows (directions gravity referenced,
+  :func:`odoscope.host.fused_bends.gravity_referenced_elbows`);
 - laps: from ``truth.lap`` when the truth is known, else from ``lap_length_m`` on CntS,
   else one lap (0) for the whole run.
 
-With ``out_dir`` it writes ``report.json``, ``bends.csv``, ``samples.csv`` and the
+With ``out_dir`` it writes ``report.json``, ``bends.csv`` and ``bends.json`` (the ILI
+bend list, :class:`odoscope.host.fused_bends.BendReport`), ``samples.csv`` and the
 PNG plots (:mod:`odoscope.host.plots`); the returned :class:`AnalysisResult` lists
 them in ``files``.
 """
@@ -39,6 +44,13 @@ from .bends import Bend, BendMatch, BendParams, detect_bends, detector_median, m
 from .curvature import curvature
 from .distance import Distances, distances, truth_step_at, unique_records
 from .format import FormatError, SessionHeader, Status
+from .fused_bends import (
+    BendReport,
+    FusedBendParams,
+    bend_report,
+    detect_fused_bends,
+    gravity_referenced_elbows,
+)
 from .reader import DecodeReport, Image
 from .robust_distance import RobustDistance, RobustDistanceErrors, robust_distance
 from .truth import Truth
@@ -157,8 +169,10 @@ class AnalysisResult:
     - ``distance``: :class:`~odoscope.host.distance.Distances`; ``curvature``:
       :class:`CurvatureProfile`; ``lap`` (M,) int: lap of every sample; ``lap_source``:
       ``"truth"``, ``"lap_length"`` or ``"none"``.
-    - ``bends``: the bend list; ``match``: :class:`~odoscope.host.bends.BendMatch`
-      against the truth's elbows (None without truth).
+    - ``bends``: the bend list (the fused list unless ``bend_detector="median"``);
+      ``match``: :class:`~odoscope.host.bends.BendMatch` against the truth's elbows,
+      their directions gravity referenced (None without truth); ``bend_detector``:
+      ``"fused"`` or ``"median"``; :meth:`bend_report` the ILI bend list.
     - ``laps``: one dict per lap: ``lap``, ``samples``, ``start_m``, ``end_m``,
       ``cnts_m`` (CntS covered), ``cntl_m`` (per odometer), ``truth_m`` (true length
       or None), ``bends_found``, ``bends_expected`` / ``false_bends`` (None without
@@ -191,6 +205,13 @@ class AnalysisResult:
     robust: RobustDistance | None = None
     robust_errors: RobustDistanceErrors | None = None
     files: list[Path] = field(default_factory=list)
+    bend_detector: str = "fused"
+
+    def bend_report(self) -> BendReport:
+        """The ILI bend list of ``bends`` (pipe OD from the curvature profile; ``elbow``
+        column from the match)."""
+        return bend_report(self.bends, self.curvature.outer_diameter_m or None,
+                           dict(self.match.pairs) if self.match is not None else None)
 
     def bends_in_lap(self, lap: int) -> list[Bend]:
         return [b for b in self.bends if b.lap == lap]
@@ -242,6 +263,8 @@ class AnalysisResult:
             "laps": self.laps,
             "bends": {
                 "count": len(self.bends),
+                "detector": self.bend_detector,
+                "convention": self.bend_report().convention,
                 "per_lap": {str(lap["lap"]): [b.to_dict() for b in self.bends_in_lap(lap["lap"])]
                             for lap in self.laps},
             },
@@ -336,6 +359,8 @@ def analyze(
     bend_params: BendParams | None = None,
     match_tolerance_m: float = 0.5,
     plots: bool = True,
+    bend_detector: str = "fused",
+    fused_params: FusedBendParams | None = None,
 ) -> AnalysisResult:
     """Analyse a decoded image; write the outputs to ``out_dir`` when given.
 
@@ -353,7 +378,12 @@ def analyze(
         lap_length_m: without truth, cut laps every ``lap_length_m`` metres of CntS.
         outer_diameter_m: pipe OD for the strain, instead of the header's.
         smooth_window: samples of the moving average (paper: 20).
-        bend_params: bend detector settings (see :class:`~odoscope.host.bends.BendParams`).
+        bend_params: running-median settings (:class:`~odoscope.host.bends.BendParams`:
+            the ``k_median`` column, and the ``"median"`` detector).
+        bend_detector: ``"fused"`` (default, :mod:`odoscope.host.fused_bends`) or
+            ``"median"`` (:func:`odoscope.host.bends.detect_bends`).
+        fused_params: settings of the fused detector
+            (:class:`~odoscope.host.fused_bends.FusedBendParams`).
         match_tolerance_m: centre distance within which a bend matches an elbow.
         plots: write the PNGs (with ``out_dir``).
 
@@ -367,6 +397,9 @@ def analyze(
         raise FormatError("the image has no intact session header, so the calibration is "
                           "unknown; pass header=")
     params = bend_params or BendParams()
+    if bend_detector not in ("fused", "median"):
+        raise ValueError(f"bend_detector must be 'fused' or 'median', not {bend_detector!r}")
+    fparams = fused_params or FusedBendParams()
     report("distance", 0.0)
     records, dups = unique_records(image.records)
     dist = distances(hdr, records, truth)
@@ -378,17 +411,27 @@ def analyze(
     report("bends", 0.35)
     lap, lap_source = _laps(dist, truth, lap_length_m)
     used = prof.used
-    bends = detect_bends(
-        dist.cnts_m, prof.k, phi_deg=prof.phi_deg, direction_deg=prof.direction_deg,
-        laps=lap, sample_index=dist.sample_index, true_m=dist.truth_m,
-        odometer_angles_deg=[a for a, u in zip(hdr.angle_deg, used, strict=True) if u],
-        odometer_radius_m=hdr.odometer_radius_m,
-        yaw_deg=records["imu_yaw"], pitch_deg=records["imu_pitch"], imu_valid=imu_valid,
-        k_median=prof.k_median, params=params)
-    match = (match_bends(bends, truth.features, tolerance_m=match_tolerance_m)
-             if truth is not None else None)
     robust = (robust_distance(hdr, records, dist=dist)
               if dist.n_samples and int(np.count_nonzero(dist.enabled)) >= 3 else None)
+    if bend_detector == "fused":
+        bends = detect_fused_bends(
+            robust.distance_m if robust is not None else dist.cnts_m, prof.k, prof.phi_deg,
+            roll_deg=records["imu_roll"], yaw_deg=records["imu_yaw"],
+            pitch_deg=records["imu_pitch"], imu_valid=imu_valid,
+            step_m=robust.ds_m if robust is not None else dist.ds_m, laps=lap,
+            sample_index=dist.sample_index, true_m=dist.truth_m,
+            odometer_radius_m=hdr.odometer_radius_m, params=fparams)
+    else:
+        bends = detect_bends(
+            dist.cnts_m, prof.k, phi_deg=prof.phi_deg, direction_deg=prof.direction_deg,
+            laps=lap, sample_index=dist.sample_index, true_m=dist.truth_m,
+            odometer_angles_deg=[a for a, u in zip(hdr.angle_deg, used, strict=True) if u],
+            odometer_radius_m=hdr.odometer_radius_m,
+            yaw_deg=records["imu_yaw"], pitch_deg=records["imu_pitch"], imu_valid=imu_valid,
+            k_median=prof.k_median, params=params)
+    match = (match_bends(bends, gravity_referenced_elbows(truth),
+                         tolerance_m=match_tolerance_m)
+             if truth is not None else None)
     ideal = None
     if truth is not None and dist.n_samples >= 2:
         ideal = (np.interp(truth.time_s, dist.time_s, dist.cnts_m),
@@ -402,15 +445,17 @@ def analyze(
         curvature=prof, lap=lap, lap_source=lap_source, bends=bends, match=match,
         laps=_lap_rows(dist, prof, lap, bends, match, truth), flags=flags, ideal=ideal,
         params={"smooth_window": smooth_window, "bend": params.__dict__.copy(),
+                "bend_detector": bend_detector, "fused_bend": fparams.__dict__.copy(),
                 "match_tolerance_m": match_tolerance_m, "lap_length_m": lap_length_m,
                 "outer_diameter_m": prof.outer_diameter_m or None}, robust=robust,
         robust_errors=(robust.errors(truth) if robust is not None and truth is not None
-                       else None))
+                       else None), bend_detector=bend_detector)
     if out_dir is not None:
         out = Path(out_dir)
         out.mkdir(parents=True, exist_ok=True)
         report("tables", 0.5)
         result.files.append(write_bends_csv(result, out / "bends.csv"))
+        result.files.append(result.bend_report().write_json(out / "bends.json"))
         result.files.append(write_samples_csv(result, out / "samples.csv"))
         if plots:
             from . import plots as plotting
@@ -426,29 +471,12 @@ def analyze(
     return result
 
 
-BEND_COLUMNS = ("number", "lap", "start_m", "end_m", "length_m", "arc_length_m",
-                "mean_curvature", "angle_deg", "radius_m", "direction_deg",
-                "tool_direction_deg", "peak_curvature", "imu_turn_deg", "first", "last",
-                "first_sample", "last_sample", "true_start_m", "true_end_m")
-
-
 def write_bends_csv(result: AnalysisResult, path: str | Path) -> Path:
-    """The bend list as CSV: one row per bend, columns :data:`BEND_COLUMNS` plus
-    ``elbow`` (index of the matched truth elbow among the truth's elbows, empty if
-    none or no truth). Units: metres, 1/m, degrees."""
-    path = Path(path)
-    matched = dict(result.match.pairs) if result.match is not None else {}
-    lines = [",".join((*BEND_COLUMNS, "elbow"))]
-    for i, b in enumerate(result.bends):
-        d = b.to_dict()
-        cells = []
-        for c in BEND_COLUMNS:
-            v = d[c]
-            cells.append("" if v is None else (f"{v:.6g}" if isinstance(v, float) else str(v)))
-        cells.append(str(matched[i]) if i in matched else "")
-        lines.append(",".join(cells))
-    path.write_text("\n".join(lines) + "\n")
-    return path
+    """The ILI bend list as CSV (:meth:`AnalysisResult.bend_report`: columns
+    :data:`odoscope.host.fused_bends.BEND_REPORT_COLUMNS`, units in the names, ``elbow``
+    the index of the matched truth elbow among the truth's elbows, empty if none or no
+    truth)."""
+    return result.bend_report().write_csv(path)
 
 
 def sample_columns(result: AnalysisResult) -> tuple[list[str], np.ndarray, list[str]]:

@@ -32,7 +32,8 @@ def test_analyze_writes_every_file(tmp_path, elbows):
     h, rec, truth = elbows
     result = analyze(image_of(h, rec), truth, tmp_path)
     names = {p.name for p in result.files}
-    assert names == {"report.json", "bends.csv", "samples.csv", "long_counters.png",
+    assert names == {"report.json", "bends.csv", "bends.json", "samples.csv",
+                     "long_counters.png",
                      "curvature_laps.png", "attitude.png", "bends.png",
                      "distance_errors.png"}
     for p in result.files:
