@@ -17,8 +17,9 @@ distance) to chainage through the anchors:
    that record;
 2. a coarse map: through the direct anchors when there are two or more, else a scale
    and offset found by voting (scales ``1 +- max_scale_error``, offsets from every
-   compatible reference/entry pair, the pair count within ``coarse_tolerance_m``
-   maximised; with one direct anchor the offset is fixed by it);
+   compatible reference/entry pair of up to 200 references taken evenly, the pair
+   count within a window of ``2 x coarse_tolerance_m`` maximised; with one direct
+   anchor the offset is fixed by it);
 3. matching (:func:`match_sequences`): a monotone dynamic-programming alignment of the
    references (by chainage) and the run entries (by mapped position), so that either
    side may have entries the other lacks; a pair must have the same kind, positions
@@ -95,6 +96,8 @@ _REQUIRED = ("kind", "chainage_m")
 _NUMBER = re.compile(r"[+-]?(?:\d+(?:\.\d*)?|\.\d+)(?:[eE][+-]?\d+)?")
 _INTEGER = re.compile(r"\+?\d+")
 _GAP = 2.0
+#: References the coarse fit votes with (evenly chosen when there are more).
+_VOTE_REFS = 200
 
 
 class ReferenceFileError(ValueError):
@@ -611,10 +614,11 @@ def _vote(c: np.ndarray, x: np.ndarray, params: AlignParams,
           fixed: tuple[float, float] | None) -> tuple[float, float]:
     """Coarse ``chainage ~ scale x run + offset`` from candidate pairs (chainage ``c``,
     run position ``x``, both (P,), P >= 1): the scale in ``1 +- max_scale_error`` (steps
-    of ``coarse_tolerance_m`` over the run's extent) and offset with the most pairs
-    within ``coarse_tolerance_m``; ties go to the scale nearest 1. ``fixed`` (run,
-    chainage): a direct anchor the line passes through (the offset follows the
-    scale)."""
+    of ``coarse_tolerance_m`` over the run's extent) and offset with the most pairs in a
+    window of two ``coarse_tolerance_m`` bins of ``c - scale x``; ties go to the scale
+    nearest 1; the offset is the median of the pairs in the window. ``fixed`` (run,
+    chainage): a direct anchor the line passes through (the offset follows the scale;
+    pairs within ``coarse_tolerance_m`` counted)."""
     tol = params.coarse_tolerance_m
     pts = np.concatenate([x, [fixed[0]]]) if fixed is not None else x
     ext = float(np.ptp(pts))
@@ -624,21 +628,28 @@ def _vote(c: np.ndarray, x: np.ndarray, params: AlignParams,
         n = min(math.ceil(params.max_scale_error * ext / tol), 2000)
         scales = 1.0 + np.linspace(-params.max_scale_error, params.max_scale_error,
                                    2 * n + 1)
-    best: tuple[int, float, float, float] | None = None
+    best: tuple[int, float, float] | None = None  # (count, scale, offset or bin origin)
+    best_bin = 0
     for s in scales[np.argsort(np.abs(scales - 1.0), kind="stable")]:
         if fixed is not None:
             off = fixed[1] - s * fixed[0]
             count = int(np.count_nonzero(np.abs(c - (s * x + off)) <= tol))
-        else:
-            v = np.sort(c - s * x)
-            hi = np.searchsorted(v, v + 2 * tol, side="right")
-            counts = hi - np.arange(len(v))
-            k = int(np.argmax(counts))
-            count, off = int(counts[k]), float(np.median(v[k:hi[k]]))
-        if best is None or count > best[0]:
-            best = (count, 0.0, float(s), float(off))
+            if best is None or count > best[0]:
+                best = (count, float(s), float(off))
+            continue
+        v = c - s * x
+        lo = float(v.min())
+        h = np.bincount(((v - lo) / tol).astype(np.int64))
+        w = h[:-1] + h[1:] if len(h) > 1 else h
+        k = int(np.argmax(w))
+        if best is None or int(w[k]) > best[0]:
+            best, best_bin = (int(w[k]), float(s), lo), k
     assert best is not None
-    return best[2], best[3]
+    if fixed is not None:
+        return best[1], best[2]
+    v = c - best[1] * x
+    b = ((v - best[2]) / tol).astype(np.int64)
+    return best[1], float(np.median(v[(b == best_bin) | (b == best_bin + 1)]))
 
 
 @dataclass(frozen=True)
@@ -925,7 +936,13 @@ def align(
         kind_ok = np.array(r_kind, dtype=object)[:, None] == np.array(e_kind, dtype=object)
         with np.errstate(invalid="ignore"):
             da = np.abs(r_angle[:, None] - e_angle[None, :])
-        ii, jj = np.nonzero(kind_ok & ~(da > p.angle_tolerance_deg))
+        feasible = kind_ok & ~(da > p.angle_tolerance_deg)
+        # the coarse fit needs no more than a few hundred references: take them evenly
+        if len(mi) > _VOTE_REFS:
+            sub = np.zeros(len(mi), bool)
+            sub[np.linspace(0, len(mi) - 1, _VOTE_REFS).round().astype(int)] = True
+            feasible &= sub[:, None]
+        ii, jj = np.nonzero(feasible)
         if len(ii):
             x = np.where(uses_start[ii], e_start[jj], e_centre[jj])
             s, o = _vote(chain[mi][ii], x, p,
