@@ -73,6 +73,8 @@ TOLERANCE_M = 0.15
 #: Skid rate of the stress configuration (per metre and wheel; an assumption, not a
 #: calibration: the paper gives no figure for partial slip of single wheels).
 SKID_RATE_PER_M = 0.2
+#: Laps a row must be seen on to count as recurring (host.features' ``recurrence``).
+MIN_RECURRENCE = 2
 COMMAND = ".venv/bin/python bench/feature_accuracy.py"
 
 
@@ -87,7 +89,10 @@ class FeatureRunMetrics:
     wrapped to [-180, 180) (NaN without IMU roll); ``joints`` / ``joint_contact``: flanges
     and welds and those with a contact loss within the tolerance;
     ``background_contacts``, ``background_m``: contact losses away from every feature
-    and the true distance they were counted over; ``truth_m``: the run's length."""
+    and the true distance they were counted over; ``truth_m``: the run's length;
+    ``found_recurring[k]``, ``false_recurring[k]``: the same as ``found`` and ``false``
+    counting only rows seen on at least :data:`MIN_RECURRENCE` laps (None for a run of
+    one lap)."""
 
     spec: RunSpec
     truth_m: float
@@ -103,6 +108,8 @@ class FeatureRunMetrics:
     joint_contact: int
     background_contacts: int
     background_m: float
+    found_recurring: dict[str, int] | None = None
+    false_recurring: dict[str, int] | None = None
     seconds: float = 0.0
     extra: dict = field(default_factory=dict)
 
@@ -148,6 +155,10 @@ def measure_run(result: AnalysisResult, features: Features, truth: Truth, *,
         return lo <= f.end_m + tolerance_m and hi >= f.start_m - tolerance_m
 
     found = {k: np.zeros(len(feats[k]), bool) for k in KINDS}
+    found_rec = {k: np.zeros(len(feats[k]), bool) for k in KINDS}
+    false_rec = {k: 0 for k in KINDS}
+    laps = any(r.recurrence is not None for r in features.rows) or len(
+        np.unique(result.lap)) > 1
     detections = {k: 0 for k in KINDS}
     false = {k: 0 for k in KINDS}
     false_on: dict[str, dict[str, int]] = {k: {} for k in KINDS}
@@ -156,8 +167,12 @@ def measure_run(result: AnalysisResult, features: Features, truth: Truth, *,
         lo, hi = float(before[r.first]), float(tm[r.last])
         detections[r.kind] += 1
         hit = [j for j, f in enumerate(feats[r.kind]) if near(lo, hi, f)]
+        recurring = (r.recurrence or 0) >= MIN_RECURRENCE
+        for j in hit:
+            found_rec[r.kind][j] |= recurring
         if not hit:
             false[r.kind] += 1
+            false_rec[r.kind] += int(recurring)
             on = next((k for k in KINDS for f in feats[k] if near(lo, hi, f)), "none")
             false_on[r.kind][on] = false_on[r.kind].get(on, 0) + 1
             continue
@@ -196,7 +211,8 @@ def measure_run(result: AnalysisResult, features: Features, truth: Truth, *,
         false_on=false_on, crossed=crossed, crossed_found=crossed_found,
         clock_err_deg=clock_err, joints=len(joints), joint_contact=joint_contact,
         background_contacts=background, background_m=max(total - excluded, 0.0),
-        seconds=seconds)
+        found_recurring={k: int(found_rec[k].sum()) for k in KINDS} if laps else None,
+        false_recurring=dict(false_rec) if laps else None, seconds=seconds)
 
 
 def analysed(spec: RunSpec, workdir: str | Path | None = None):
@@ -265,6 +281,7 @@ def summarise(name: str, runs: Sequence[FeatureRunMetrics]) -> dict:
     ``branch_crossed_rate`` (None without slip events); ``clock_median_abs_deg``,
     ``clock_max_abs_deg``; ``joints``, ``joint_contact_rate``,
     ``background_contacts_per_m``; ``false_on`` (kind -> lying-on -> count);
+    ``<k>_found_recurring``, ``<k>_false_recurring`` (None unless every run has laps);
     ``seconds``."""
     km = sum(r.truth_m for r in runs) / 1000.0
     row: dict = {"name": name, "runs": len(runs), "km": km}
@@ -301,6 +318,12 @@ def summarise(name: str, runs: Sequence[FeatureRunMetrics]) -> dict:
             for where, n in d.items():
                 on.setdefault(k, {})[where] = on.setdefault(k, {}).get(where, 0) + n
     row["false_on"] = on
+    rec = all(r.found_recurring is not None for r in runs) and bool(runs)
+    for k in KINDS:
+        row[f"{k}_found_recurring"] = (sum(r.found_recurring[k] for r in runs)
+                                       if rec else None)
+        row[f"{k}_false_recurring"] = (sum(r.false_recurring[k] for r in runs)
+                                       if rec else None)
     row["seconds"] = sum(r.seconds for r in runs)
     return row
 
@@ -332,6 +355,19 @@ def section(rows: Sequence[dict], command: str = COMMAND) -> str:
             f"| {_pct(r['flange_found'], r['flange_truth'])} "
             f"| {r['flange_false']} ({r['flange_false_per_km']:.1f} / km) "
             f"| {_pct(r['weld_found'], r['weld_truth'])} |")
+    multi = [r for r in rows if r["branch_found_recurring"] is not None]
+    if multi:
+        out += ["", f"Counting only the rows seen on at least {MIN_RECURRENCE} laps at the "
+                "same place (and side) of the lap (`recurrence`, runs of several laps):", "",
+                "| configuration | valves found | valve false alarms | branches found "
+                "| branch false alarms | flange false alarms |",
+                "| --- | --- | --- | --- | --- | --- |"]
+        for r in multi:
+            out.append(
+                f"| {r['name']} | {_pct(r['valve_found_recurring'], r['valve_truth'])} "
+                f"| {r['valve_false_recurring']} "
+                f"| {_pct(r['branch_found_recurring'], r['branch_truth'])} "
+                f"| {r['branch_false_recurring']} | {r['flange_false_recurring']} |")
     out += ["", "Joints against slip: share of the flanges and welds with a contact loss "
             "(a bounce the detector sets aside) within the tolerance, and contact losses "
             "per metre away from every feature and elbow:", "",

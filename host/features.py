@@ -52,6 +52,14 @@ and counted (``excluded_in_bends``): slip inside bends is the bend's (and the el
 bounces of a tight bend are exactly such events). An all-wheel gap there is kept with
 ``in_bend`` set and half its confidence. Welds are never reported: the odometers carry
 no weld signature the detector can tell from slip (docs/features.md).
+
+**Recurrence** (runs of several laps, ``lap`` given): a fitting is fixed in the pipe,
+slip is not. Each row's position within its lap is scaled to the median lap length
+(``(position - lap start) / (lap end - lap start)``, lap ends on the caller's distance,
+so the odometry's scale error per lap cancels); its ``recurrence`` is the number of laps
+holding a row of the same kind within ``recurrence_tolerance_m`` of that (circularly,
+across the lap seam) and, when both have one, a clock position within
+``recurrence_clock_deg``; its own lap included. None for a single lap.
 """
 
 from __future__ import annotations
@@ -90,7 +98,7 @@ FEATURE_KINDS = ("flange", "branch", "valve")
 
 #: Columns of :meth:`Features.write_csv`, in order.
 FEATURE_COLUMNS = ("number", "kind", "position_m", "length_m", "clock", "clock_deg",
-                   "wheels", "confidence", "lost_m", "in_bend", "first", "last",
+                   "wheels", "confidence", "lost_m", "in_bend", "recurrence", "first", "last",
                    "first_sample", "last_sample")
 
 _LETTERS = "ABCDEFGHIJKLMNOP"
@@ -125,6 +133,9 @@ class FeatureParams:
     - ``min_gap_m`` (0.005), ``valve_min_m`` (0.02): metres, ``0 < min_gap_m <=
       valve_min_m``.
     - ``bend_margin_m`` (0.1): metres, >= 0.
+    - ``recurrence_tolerance_m`` (0.1): metres, >= 0; ``recurrence_clock_deg`` (90):
+      in [0, 180] (three wheels 120 deg apart each read a branch up to its opening's
+      half-angle, 41 deg for 6 in, off its axis).
     """
 
     deficit_ratio: float = 0.25
@@ -137,6 +148,8 @@ class FeatureParams:
     min_gap_m: float = 0.005
     valve_min_m: float = 0.02
     bend_margin_m: float = 0.1
+    recurrence_tolerance_m: float = 0.1
+    recurrence_clock_deg: float = 90.0
 
     def __post_init__(self) -> None:
         _real("deficit_ratio", self.deficit_ratio, 0.0, 1.0, lo_open=True, hi_open=True)
@@ -147,6 +160,8 @@ class FeatureParams:
         _real("min_gap_m", self.min_gap_m, 0.0, math.inf, lo_open=True)
         _real("valve_min_m", self.valve_min_m, self.min_gap_m, math.inf)
         _real("bend_margin_m", self.bend_margin_m, 0.0, math.inf)
+        _real("recurrence_tolerance_m", self.recurrence_tolerance_m, 0.0, math.inf)
+        _real("recurrence_clock_deg", self.recurrence_clock_deg, 0.0, 180.0)
         for name, least in (("merge_samples", 0), ("window", 3)):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int) or v < least:
@@ -189,6 +204,7 @@ class DetectedFeature:
       dropped).
     - ``first``, ``last``: record indices (inclusive); ``first_sample``, ``last_sample``
       their ``sample_index``.
+    - ``recurrence``: laps with this feature (module docstring), None for one lap.
     """
 
     number: int
@@ -204,6 +220,7 @@ class DetectedFeature:
     last: int
     first_sample: int
     last_sample: int
+    recurrence: int | None = None
 
     @property
     def clock(self) -> str | None:
@@ -317,6 +334,7 @@ def find_features(
     bend_ranges: Sequence[tuple[int, int]] = (),
     sample_index: np.ndarray | None = None,
     wheel_ids: Sequence[int] | None = None,
+    lap: np.ndarray | None = None,
     params: FeatureParams | None = None,
 ) -> Features:
     """The feature list of the module docstring from per-wheel displacements.
@@ -336,6 +354,7 @@ def find_features(
         bend_ranges: (first, last) record ranges (inclusive) of the bends.
         sample_index: (M,) for the rows (default: the record indices).
         wheel_ids: (N,) odometer numbers to report (default 0..N-1).
+        lap: (M,) lap of every record (laps contiguous), for the recurrence.
 
     Raises:
         ValueError: bad shapes, non-finite displacements or times, fewer than 3 wheels.
@@ -459,11 +478,42 @@ def find_features(
                          "last": int(j)})
 
     rows.sort(key=lambda x: (x["first"], x["kind"]))
+    if lap is not None:
+        lp = np.asarray(lap, dtype=np.int64)
+        if lp.shape != (m,):
+            raise ValueError(f"lap must have shape ({m},), got {lp.shape}")
+        _recurrence(rows, lp, before, pos, p)
     out = tuple(DetectedFeature(number=i + 1, first_sample=int(sidx[x["first"]]),
                                 last_sample=int(sidx[x["last"]]), **x)
                 for i, x in enumerate(rows))
     return Features(rows=out, contact_losses=len(contact), excluded_in_bends=excluded,
                     samples=m, params=p, contact_ranges=tuple(contact))
+
+
+def _recurrence(rows: list[dict], lap: np.ndarray, before: np.ndarray, pos: np.ndarray,
+                p: FeatureParams) -> None:
+    """Set every row's ``recurrence`` (module docstring) when ``lap`` holds two laps or
+    more."""
+    laps = np.unique(lap)
+    if len(laps) < 2 or not rows:
+        return
+    start = {int(v): float(before[np.argmax(lap == v)]) for v in laps}
+    end = {int(v): float(pos[len(lap) - 1 - np.argmax(lap[::-1] == v)]) for v in laps}
+    length = float(np.median([end[v] - start[v] for v in start]))
+    if not length > 0:
+        return
+    u = np.array([(x["position_m"] - start[int(lap[x["first"]])])
+                  / max(end[int(lap[x["first"]])] - start[int(lap[x["first"]])], 1e-12)
+                  * length for x in rows])
+    own = np.array([int(lap[x["first"]]) for x in rows])
+    kind = np.array([x["kind"] for x in rows])
+    clock = np.array([np.nan if x["clock_deg"] is None else x["clock_deg"] for x in rows])
+    for i, x in enumerate(rows):
+        du = np.abs(u - u[i]) % length
+        near = (np.minimum(du, length - du) <= p.recurrence_tolerance_m) & (kind == kind[i])
+        dc = np.abs((clock - clock[i] + 180.0) % 360.0 - 180.0)
+        near &= ~(dc > p.recurrence_clock_deg)  # NaN (no clock) agrees
+        x["recurrence"] = len(np.unique(own[near]))
 
 
 def detect_features(result: AnalysisResult, distance_m: np.ndarray | None = None, *,
@@ -473,8 +523,9 @@ def detect_features(result: AnalysisResult, distance_m: np.ndarray | None = None
     Per-wheel displacements of the enabled odometers (``result.distance``), the per-wheel
     model of ``result.robust`` (its ``ds_m``, ``k`` and ``phi``), the IMU roll of
     ``result.records`` (valid where the record is not flagged IMU-stale), the bend list
-    ``result.bends``; positions on ``distance_m`` (M,) (default the bend-corrected
-    distance ``result.robust.distance_m``). Wheels are reported by header index.
+    ``result.bends``, the laps ``result.lap`` (for the recurrence); positions on
+    ``distance_m`` (M,) (default the bend-corrected distance ``result.robust.distance_m``).
+    Wheels are reported by header index.
 
     Raises:
         ValueError: the analysis has no robust distance (fewer than 3 enabled odometers
@@ -497,4 +548,5 @@ def detect_features(result: AnalysisResult, distance_m: np.ndarray | None = None
         ds_m=rob.ds_m, k=rob.k, phi_rad=rob.phi,
         roll_deg=np.asarray(rec["imu_roll"], dtype=np.float64), roll_valid=valid,
         bend_ranges=[(b.first, b.last) for b in result.bends],
-        sample_index=dist.sample_index, wheel_ids=used.tolist(), params=params)
+        sample_index=dist.sample_index, wheel_ids=used.tolist(), lap=result.lap,
+        params=params)

@@ -200,6 +200,33 @@ def test_every_partial_one_wheel_loss_is_found_and_nothing_else(events, seed):
         [((w,), a, b) for w, a, b in spots]
 
 
+def test_recurrence_over_laps():
+    """Three laps of 200 samples, the second read 10 % long by the odometry: a branch at
+    the same place and side on laps 0 and 1 recurs twice, a one-lap skid once, and an
+    event 2 cm from the branch's place on lap 2 but on the other side of the pipe (wheel
+    0, 120 deg away) does not count with them unless the clock tolerance allows it."""
+    m = 600
+    path = straight(m)
+    for lap in range(2):
+        path[lap * 200 + 150:lap * 200 + 153, 1] *= 0.3
+    path[158:160, 1] *= 0.3  # lap 0 again, 8 cm on: still the same laps
+    path[320:323, 2] *= 0.3  # lap 1 only
+    path[552:555, 0] *= 0.3
+    disp, t, angles = signals(path, 3, seed=12)
+    scale = np.where(np.arange(m) // 200 == 1, 1.10, 1.0)
+    dist = np.cumsum(SD * scale)
+    lap = np.arange(m) // 200
+    f = run(disp, t, angles, distance_m=dist, lap=lap, roll_deg=np.zeros(m))
+    assert [(r.first, r.wheels, r.recurrence) for r in f.rows] == \
+        [(150, (1,), 2), (158, (1,), 2), (320, (2,), 1), (350, (1,), 2),
+         (552, (0,), 1)]
+    wide = FeatureParams(recurrence_clock_deg=180.0)
+    g = run(disp, t, angles, distance_m=dist, lap=lap, roll_deg=np.zeros(m), params=wide)
+    assert [r.recurrence for r in g.rows] == [3, 3, 1, 3, 3]
+    one = run(disp[:200], t[:200], angles, lap=np.zeros(200, int))
+    assert [r.recurrence for r in one.rows] == [None, None]
+
+
 # ----------------------------------------------------------------------- all wheels
 
 
@@ -242,11 +269,11 @@ def test_csv_and_json(tmp_path):
     f = run(disp, t, angles, distance_m=np.arange(1, 301) * SD)
     lines = f.write_csv(tmp_path / "features.csv").read_text().splitlines()
     assert lines[0] == ("number,kind,position_m,length_m,clock,clock_deg,wheels,confidence,"
-                        "lost_m,in_bend,first,last,first_sample,last_sample")
+                        "lost_m,in_bend,recurrence,first,last,first_sample,last_sample")
     assert tuple(lines[0].split(",")) == FEATURE_COLUMNS
     b = lines[1].split(",")
     assert b[:3] == ["1", "branch", "1.2"] and b[4:7] == ["2:00", "60", "B"]
-    assert b[9:] == ["0", "120", "123", "120", "123"]
+    assert b[9:] == ["0", "", "120", "123", "120", "123"]
     v = lines[2].split(",")
     assert v[1] == "valve" and v[4:7] == ["", "", "A B C"]
     d = json.loads(f.write_json(tmp_path / "features.json").read_text())
@@ -400,3 +427,47 @@ def test_true_clock_on_a_twisted_line_agrees_with_the_simulated_imu_roll():
         roll, _, _ = _euler_deg(t, e1, e2, np.radians([az]))
         assert feature_accuracy.true_clock_deg(pipe, s, az) == \
             pytest.approx(clock_deg(float(roll[0])), abs=1e-6)
+
+
+def test_bench_matching_by_hand():
+    """measure_run on a hand-made list: 1 cm samples on a 10 m truth, two laps."""
+    from types import SimpleNamespace as Ns
+
+    import feature_accuracy
+
+    from odoscope.host.features import DetectedFeature
+    from odoscope.host.truth import Feature
+
+    tm = np.arange(1, 1001) * 0.01  # record j ends at (j + 1) cm
+    result = Ns(distance=Ns(truth_m=tm), lap=np.arange(1000) // 500)
+    truth = Ns(features=[Feature("branch", 1.00, 1.10), Feature("branch", 6.00, 6.10, lap=1),
+                         Feature("valve", 3.00, 3.33), Feature("weld", 8.00, 8.00, lap=1)],
+               meta={"lap_length_m": 5.0}, total_distance_m=10.0)
+
+    def row(kind, first, last, rec, clock=None):
+        return DetectedFeature(0, kind, 0.0, 0.0, clock, (0,), 1.0, 0.0, False, first, last,
+                               first, last, rec)
+
+    rows = (row("branch", 108, 110, 2, 60.0),  # 1.08-1.11 m: on branch 0
+            row("branch", 120, 121, 1, 60.0),  # 1.20-1.22 m: within 0.15 m of it too
+            row("branch", 400, 402, 2, 0.0),   # 4.00 m: nothing there
+            row("valve", 800, 800, 1),         # 8.00-8.01 m: on the weld
+            row("valve", 316, 316, 1))         # the valve's middle
+    feats = Features(rows=rows, contact_losses=1, excluded_in_bends=0, samples=1000,
+                     contact_ranges=((799, 801),))
+    m = feature_accuracy.measure_run(result, feats, truth)
+    assert m.truth == {"flange": 0, "branch": 2, "valve": 1, "weld": 1}
+    assert m.found == {"flange": 0, "branch": 1, "valve": 1, "weld": 0}
+    assert m.detections == {"flange": 0, "branch": 3, "valve": 2, "weld": 0}
+    assert m.false == {"flange": 0, "branch": 1, "valve": 1, "weld": 0}
+    assert m.false_on == {"flange": {}, "branch": {"none": 1}, "valve": {"weld": 1},
+                          "weld": {}}
+    assert m.found_recurring == {"flange": 0, "branch": 1, "valve": 0, "weld": 0}
+    assert m.false_recurring == {"flange": 0, "branch": 1, "valve": 0, "weld": 0}
+    assert (m.joints, m.joint_contact, m.background_contacts) == (1, 1, 0)
+    # the branch's true clock position without a pipeline: azimuth 0 (left) is 9:00
+    assert m.clock_err_deg == [pytest.approx(60.0 - 270.0 + 360.0)]
+    narrow = feature_accuracy.measure_run(result, feats, truth, tolerance_m=0.0)
+    assert narrow.found["branch"] == 1 and narrow.false["branch"] == 2
+    with pytest.raises(ValueError, match=r"^tolerance_m must not be negative, not -1$"):
+        feature_accuracy.measure_run(result, feats, truth, tolerance_m=-1)
