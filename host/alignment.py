@@ -335,7 +335,8 @@ def bend_entries(bends: Sequence[Bend], distance_m: np.ndarray | None = None, *,
 
     ``distance_m`` (M,): the per-record distance the positions are taken on (the start
     is the distance before the bend's first record, ``distance_m[first - 1]`` or 0, the
-    end that of its last record); None: the bend's own CntS ``start_m``/``end_m``.
+    end that of its last record); None: the bend's own ``start_m``/``end_m`` (on the
+    distance the bend list was made on).
     ``angle``: ``"imu"`` uses the IMU heading change (``imu_turn_deg``) where it is
     known, else the odometer angle; ``"odometer"`` always ``angle_deg``.
 

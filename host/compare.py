@@ -194,7 +194,7 @@ def compare_bends(bends_a: Sequence[Bend], bends_b: Sequence[Bend], *,
                   angle: str = "imu", params: AlignParams | None = None,
                   distance: str = "given") -> Comparison:
     """Compare two bend lists (module doc). ``distance_a``/``distance_b``: per-record
-    distances the bends are placed on (None: their CntS ``start_m``/``end_m``, see
+    distances the bends are placed on (None: their own ``start_m``/``end_m``, see
     :func:`odoscope.host.alignment.bend_entries`); ``angle`` as there; ``params``: the
     matcher's settings. Raises ValueError on bad arguments (as ``bend_entries``)."""
     ea = bend_entries(bends_a, distance_a, angle=angle)
