@@ -21,8 +21,10 @@ analyses both images and returns an exit code and the text to print.
 
 from __future__ import annotations
 
+import argparse
 import json
 import math
+import sys
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -44,7 +46,8 @@ if TYPE_CHECKING:
     from .analysis import AnalysisResult
     from .bends import Bend
 
-__all__ = ["BendPair", "Comparison", "compare", "compare_bends", "compare_command"]
+__all__ = ["BendPair", "Comparison", "add_arguments", "compare", "compare_bends",
+           "compare_command"]
 
 
 @dataclass(frozen=True)
@@ -289,3 +292,30 @@ def compare_command(a: str | Path, b: str | Path, out_dir: str | Path | None = N
     except OSError as e:
         return 2, f"odoscope: error: {e.filename or ''}: {e.strerror or e}"
     return (0 if cmp.pairs else 1), "\n".join(lines)
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
+    """The arguments of ``odoscope compare`` (``a``, ``b``, ``-o/--output``,
+    ``--distance``), added to ``parser``, which is returned."""
+    parser.add_argument("a", type=Path, help="image of run A (its bends are the reference)")
+    parser.add_argument("b", type=Path, help="image of run B")
+    parser.add_argument("-o", "--output", type=Path, default=None,
+                        help="folder for compare.csv and compare.json (default: none)")
+    parser.add_argument("--distance", choices=("robust", "cnts"), default="robust",
+                        help="distance the bends are placed on: robust (bend-corrected, "
+                             "default) or cnts")
+    return parser
+
+
+def _main(argv: Sequence[str] | None = None) -> int:
+    """``python -m odoscope.host.compare A B [-o DIR] [--distance robust|cnts]``."""
+    a = add_arguments(argparse.ArgumentParser(
+        prog="odoscope compare",
+        description="compare the bend lists of two runs of one line")).parse_args(argv)
+    code, text = compare_command(a.a, a.b, a.output, distance=a.distance)
+    print(text, file=sys.stderr if code == 2 else sys.stdout)
+    return code
+
+
+if __name__ == "__main__":  # pragma: no cover
+    raise SystemExit(_main())

@@ -17,7 +17,13 @@ if str(BENCH) not in sys.path:
     sys.path.insert(0, str(BENCH))
 
 from odoscope.host.bends import Bend  # noqa: E402
-from odoscope.host.compare import CSV_COLUMNS, compare, compare_bends, compare_command  # noqa: E402
+from odoscope.host.compare import (  # noqa: E402
+    CSV_COLUMNS,
+    _main,
+    compare,
+    compare_bends,
+    compare_command,
+)
 
 
 def bend(number, start, end, angle, direction, imu=float("nan")):
@@ -127,7 +133,7 @@ def test_two_runs_of_one_line_pair_the_same_elbows(two_runs):
         assert p.offset_m == pytest.approx(p.b_m - p.a_m, abs=1e-12)
 
 
-def test_the_command(tmp_path):
+def test_the_command(tmp_path, capsys):
     from odoscope.host.image import write_image
     from odoscope.sim import golden
     from odoscope.sim.pig import simulate_run
@@ -148,6 +154,11 @@ def test_the_command(tmp_path):
     code, text = compare_command(paths[0], paths[1], distance="cntl")
     assert (code, text) == (2, "odoscope: error: --distance must be robust or cnts, not "
                                "'cntl'")
+    # the command line: the same handler behind argparse
+    assert _main([str(paths[0]), str(paths[1]), "--distance", "cnts"]) == 0
+    assert "(cnts distance)" in capsys.readouterr().out
+    assert _main([str(tmp_path / "none.img"), str(paths[1])]) == 2
+    assert capsys.readouterr().err == f"odoscope: error: {tmp_path / 'none.img'}: no such image\n"
     junk = tmp_path / "junk.img"
     junk.write_bytes(b"\x00" * 100)
     code, text = compare_command(junk, paths[1])
