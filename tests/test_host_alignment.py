@@ -539,3 +539,36 @@ def test_bend_entries_follow_the_distance(paper_lap):
         bend_entries(result.bends, angle="x")
     with pytest.raises(ValueError, match=r"^distance must be 'robust' or 'cnts', not 'x'$"):
         analysis_distance(result, "x")
+
+
+def test_the_benchmark_measures_against_the_truth(paper_lap):
+    """bench/alignment_accuracy.py on the lap: references where the truth says, the
+    errors measured from the truth, the section rendered."""
+    from alignment_accuracy import RefSpec, Row, measure_alignment, references, section
+
+    result, truth = paper_lap
+    rs = RefSpec("markers", marker_every_m=5.0, bends=True, drop=2, time_jitter_s=0.0,
+                 perturb_m=0.0, chainage_offset_m=1000.0)
+    refs, true_at = references(truth, rs)
+    markers = [r for r in refs if r.kind == "marker"]
+    elbows = [f for f in truth.features if f.kind == "elbow"]
+    assert len(markers) == int(truth.total_distance_m // 5.0)
+    assert len(refs) == len(markers) + len(elbows) - 2
+    d0 = float(truth.distance_m[0])
+    for r, s in zip(markers, true_at, strict=False):
+        assert r.chainage_m == pytest.approx(1000.0 + s, abs=1e-9)
+        assert np.interp(r.time_s, truth.time_s, truth.distance_m) - d0 == \
+            pytest.approx(s, abs=1e-6)
+    al, m = measure_alignment(result, truth, refs, true_at, distance="robust",
+                              offset_m=1000.0)
+    # the markers are exact, so the worst error at the references is a bend's
+    assert m["at_ref_max_m"] < m["unaligned_max_m"]
+    assert m["between_max_m"] >= 0 and len(al.anchors) >= len(markers)
+    row = Row(run="paper circuit, 1 laps, slip paper, 3 odometers, seed 3", refs=rs.name,
+              distance="bend-corrected", references=len(refs), anchors=len(al.anchors),
+              unmatched_references=0, unmatched_entries=0, entries=len(al.entries),
+              flagged_spans=0, seconds=0.0, **m)
+    text = section([row, row], "cmd")
+    assert "Command: `cmd`" in text
+    assert f"| paper circuit, 1 laps, slip paper, 3 odometers | markers | bend-corrected | 2 | " \
+           f"{2 * len(al.anchors)} / {2 * len(refs)} |" in text
