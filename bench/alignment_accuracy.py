@@ -1,7 +1,7 @@
 """Accuracy of the alignment to references (host/alignment.py) against the simulator's truth.
 
 Each run is simulated, recorded by the golden model, written, decoded and analysed with
-its truth exactly as ``bench/accuracy.py`` does (its :class:`RunSpec` and pipeline
+its truth exactly as ``bench/accuracy.py`` does (its :class:`RunSpec`, the same
 pipeline). References are made from the truth:
 
 - ``markers``: above-ground markers every ``marker_every_m`` metres of true distance,
