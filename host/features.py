@@ -46,6 +46,8 @@ the sample's centreline step ``s0``, curvature ``K`` and direction ``phi``.
    position is None (all wheels). Neither the first sample (from rest at arm) nor the
    last is tested.
 
+Samples in reverse (a negative step) are not examined.
+
 Bends are never features: a one-side event that comes within ``bend_margin_m`` (on the
 caller's distance) of a bend of the bend list (:mod:`odoscope.host.bends`) is dropped
 and counted (``excluded_in_bends``): slip inside bends is the bend's (and the elbow
