@@ -14,8 +14,9 @@ the model is linear: ``d_i = s0 - u cos(theta_i) - v sin(theta_i)``.
 
 The paper's closed forms (eqs. 14-17) solve it exactly for 3 and 4 equally spaced
 odometers; any other layout (N >= 3) uses least squares through a pseudo-inverse computed
-once per call. Rows are processed in blocks of a few thousand with elementwise numpy (and
-one small matrix product for least squares): no Python per row.
+once per call. Rows are processed in blocks of a few thousand with elementwise numpy only
+(least squares sums its N products column by column), so every row's result depends on
+that row alone, not on the block or its place in memory: no Python per row.
 """
 
 from __future__ import annotations
@@ -115,16 +116,28 @@ def _design(angles: np.ndarray) -> np.ndarray:
     return np.stack([np.ones_like(angles), -np.cos(angles), -np.sin(angles)], axis=1)
 
 
+def _row_dot(d: np.ndarray, w: np.ndarray) -> np.ndarray:
+    """``d @ w`` for every row of ``d``, summed column by column in order: the same bits
+    for a row whatever the block it is in and wherever the block lies in memory (a BLAS
+    matrix-vector product may round differently with the alignment of its operand)."""
+    acc = d[:, 0] * w[0]
+    for i in range(1, len(w)):
+        acc += d[:, i] * w[i]
+    return acc
+
+
 def _lstsq(
     d: np.ndarray, r: float, pinv: np.ndarray, k_out: np.ndarray, phi_out: np.ndarray
 ) -> None:
     """Least squares on the model, ``pinv`` (3, N) the design's pseudo-inverse with its u and
     v rows negated."""
-    s0 = pinv[0] @ d.T
+    s0 = _row_dot(d, pinv[0])
     # The u and v rows of the pseudo-inverse are orthogonal to (1, ..., 1), so they may act
     # on the displacements relative to odometer 0: equal displacements then give exactly
     # u = v = 0 (K = 0) instead of rounding noise.
-    nu, nv = pinv[1:] @ (d - d[:, :1]).T
+    rel = d - d[:, :1]
+    nu = _row_dot(rel, pinv[1])
+    nv = _row_dot(rel, pinv[2])
     k_sq = nu * nu
     k_sq += nv * nv  # (s0 K r)^2
     # s0 of displacements that sum to zero is only zero to rounding here: K r >= 1e12 counts
