@@ -67,6 +67,17 @@ Progress = Callable[[str, float], None]
 
 ODOMETER_LETTERS = "ABCDEFGHIJKLMNOP"
 
+#: Rows processed at a time by the per-sample stages (a multiple of the curvature's own
+#: block, so that the curvature of every row is computed exactly as in one call).
+ROWS = 1 << 16
+
+#: Above this many samples ``samples="auto"`` writes ``samples.npz`` instead of
+#: ``samples.csv``: a spreadsheet holds 1,048,576 rows, header included, and the text
+#: costs about 5 us a row (docs/analysis.md, "At scale").
+SAMPLES_CSV_MAX_ROWS = 1_048_575
+
+SAMPLE_FORMATS = ("auto", "csv", "npz", "none")
+
 
 @dataclass
 class CurvatureProfile:
@@ -112,11 +123,15 @@ def moving_average(x: np.ndarray, window: int) -> np.ndarray:
     ok = np.isfinite(x)
     c = np.concatenate([[0.0], np.cumsum(np.where(ok, x, 0.0))])
     n = np.concatenate([[0], np.cumsum(ok)])
-    lo = np.clip(np.arange(m) - window // 2, 0, m)
-    hi = np.clip(np.arange(m) - window // 2 + window, 0, m)
-    cnt = n[hi] - n[lo]
-    with np.errstate(invalid="ignore", divide="ignore"):
-        return np.where(cnt > 0, (c[hi] - c[lo]) / cnt, np.nan)
+    out = np.empty(m)
+    for a in range(0, m, ROWS):  # blocks of rows: the index temporaries stay small
+        i = np.arange(a, min(a + ROWS, m))
+        lo = np.clip(i - window // 2, 0, m)
+        hi = np.clip(i - window // 2 + window, 0, m)
+        cnt = n[hi] - n[lo]
+        with np.errstate(invalid="ignore", divide="ignore"):
+            out[a : a + len(i)] = np.where(cnt > 0, (c[hi] - c[lo]) / cnt, np.nan)
+    return out
 
 
 def curvature_profile(header: SessionHeader, dist: Distances, roll_deg: np.ndarray,
@@ -137,12 +152,14 @@ def curvature_profile(header: SessionHeader, dist: Distances, roll_deg: np.ndarr
     k = np.full(m, np.nan)
     phi = np.full(m, np.nan)
     if used.sum() >= 3 and m:
-        disp = dist.displacement_m[:, used]
         angles = np.radians(np.asarray(header.angle_deg, dtype=np.float64)[used])
-        kk, pp = curvature(disp, header.odometer_radius_m, angles)
-        moved = np.any(disp != 0.0, axis=1) & (disp.sum(axis=1) != 0.0)
-        k = np.where(moved, kk, np.nan)
-        phi = np.where(moved, np.degrees(pp), np.nan)
+        for a in range(0, m, ROWS):  # never the whole (M, N) displacement array
+            b = min(a + ROWS, m)
+            disp = dist.displacement(slice(a, b), used)
+            kk, pp = curvature(disp, header.odometer_radius_m, angles)
+            moved = np.any(disp != 0.0, axis=1) & (disp.sum(axis=1) != 0.0)
+            k[a:b] = np.where(moved, kk, np.nan)
+            phi[a:b] = np.where(moved, np.degrees(pp), np.nan)
     else:
         used[:] = False
     od = header.pipe_outer_diameter_m if outer_diameter_m is None else outer_diameter_m
@@ -319,15 +336,20 @@ def _lap_rows(dist: Distances, prof: CurvatureProfile, lap: np.ndarray, bends: l
         expected = {}
         for e in match.elbows:
             expected[e.lap] = expected.get(e.lap, 0) + 1
-    for lp in np.unique(lap):
-        sel = np.flatnonzero(lap == lp)
-        a, b = int(sel[0]), int(sel[-1])
-        start = float(dist.cnts_m[a] - dist.ds_m[a])
-        cntl_start = dist.cntl_m[a] - dist.displacement_m[a]
+    laps = np.unique(lap)
+    sels = [np.flatnonzero(lap == lp) for lp in laps]
+    firsts = np.array([int(sel[0]) for sel in sels], dtype=np.int64)
+    lasts = np.array([int(sel[-1]) for sel in sels], dtype=np.int64)
+    cnts, ds = dist.cnts_m, dist.ds_m  # ds_m is computed on access: once
+    cntl_first, cntl_last = dist.cntl_at(firsts), dist.cntl_at(lasts)
+    for j, (lp, sel) in enumerate(zip(laps, sels, strict=True)):
+        a, b = int(firsts[j]), int(lasts[j])
+        start = float(cnts[a] - ds[a])
+        cntl_start = cntl_first[j] - dist.displacement(slice(a, a + 1))[0]
         row = {
             "lap": int(lp), "samples": len(sel), "start_m": start,
-            "end_m": float(dist.cnts_m[b]), "cnts_m": float(dist.cnts_m[b]) - start,
-            "cntl_m": [float(x) for x in dist.cntl_m[b] - cntl_start],
+            "end_m": float(cnts[b]), "cnts_m": float(cnts[b]) - start,
+            "cntl_m": [float(x) for x in cntl_last[j] - cntl_start],
             "truth_m": None, "bends_found": sum(1 for x in bends if x.lap == lp),
             "bends_expected": None, "false_bends": None,
             "max_curvature": _nanmax(prof.k[sel]),
@@ -359,6 +381,7 @@ def analyze(
     bend_params: BendParams | None = None,
     match_tolerance_m: float = 0.5,
     plots: bool = True,
+    samples: str = "auto",
     bend_detector: str = "fused",
     fused_params: FusedBendParams | None = None,
 ) -> AnalysisResult:
@@ -386,6 +409,9 @@ def analyze(
             (:class:`~odoscope.host.fused_bends.FusedBendParams`).
         match_tolerance_m: centre distance within which a bend matches an elbow.
         plots: write the PNGs (with ``out_dir``).
+        samples: the per-sample table: ``"csv"`` (``samples.csv``), ``"npz"``
+            (``samples.npz``, :func:`write_samples_npz`), ``"auto"`` (default: CSV up to
+            :data:`SAMPLES_CSV_MAX_ROWS` samples, NPZ above) or ``"none"``.
 
     Raises:
         FormatError: the image has no session header and none is given.
@@ -397,6 +423,9 @@ def analyze(
         raise FormatError("the image has no intact session header, so the calibration is "
                           "unknown; pass header=")
     params = bend_params or BendParams()
+    if samples not in SAMPLE_FORMATS:
+        raise ValueError(f"samples must be one of {', '.join(SAMPLE_FORMATS)}, not "
+                         f"{samples!r}")
     if bend_detector not in ("fused", "median"):
         raise ValueError(f"bend_detector must be 'fused' or 'median', not {bend_detector!r}")
     fparams = fused_params or FusedBendParams()
@@ -456,7 +485,13 @@ def analyze(
         report("tables", 0.5)
         result.files.append(write_bends_csv(result, out / "bends.csv"))
         result.files.append(result.bend_report().write_json(out / "bends.json"))
-        result.files.append(write_samples_csv(result, out / "samples.csv"))
+        kind = samples
+        if kind == "auto":
+            kind = "csv" if dist.n_samples <= SAMPLES_CSV_MAX_ROWS else "npz"
+        if kind == "csv":
+            result.files.append(write_samples_csv(result, out / "samples.csv"))
+        elif kind == "npz":
+            result.files.append(write_samples_npz(result, out / "samples.npz"))
         if plots:
             from . import plots as plotting
 
@@ -479,47 +514,138 @@ def write_bends_csv(result: AnalysisResult, path: str | Path) -> Path:
     return result.bend_report().write_csv(path)
 
 
-def sample_columns(result: AnalysisResult) -> tuple[list[str], np.ndarray, list[str]]:
-    """(names, (M, C) float64 table, printf formats) of ``samples.csv``."""
-    d, p, rec = result.distance, result.curvature, result.records
-    n = d.n_odometers
-    cols: list[tuple[str, np.ndarray, str]] = [
-        ("record", np.arange(d.n_samples), "%d"),
-        ("sample_index", d.sample_index, "%d"),
-        ("position", d.position, "%d"),
-        ("status", rec["status"], "%d"),
-        ("lap", result.lap, "%d"),
-        ("time_s", d.time_s, "%.6f"),
-        ("cnts_m", d.cnts_m, "%.6f"),
-    ]
-    cols += [(f"cntl_{ODOMETER_LETTERS[i]}_m", d.cntl_m[:, i], "%.6f") for i in range(n)]
-    cols += [
-        ("k", p.k, "%.6g"), ("k_smooth", p.k_smooth, "%.6g"), ("k_median", p.k_median, "%.6g"),
-        ("phi_deg", p.phi_deg, "%.3f"), ("direction_deg", p.direction_deg, "%.3f"),
-        ("strain", p.strain, "%.6g"),
-        ("roll_deg", rec["imu_roll"], "%.4f"), ("pitch_deg", rec["imu_pitch"], "%.4f"),
-        ("yaw_deg", rec["imu_yaw"], "%.4f"),
-    ]
+def _sample_spec(result: AnalysisResult) -> list[tuple[str, str, str]]:
+    """(name, printf format, npz dtype) of every column of the samples table."""
+    d = result.distance
+    spec = [("record", "%d", "<i8"), ("sample_index", "%d", "<i8"), ("position", "%d", "<i8"),
+            ("status", "%d", "<i8"), ("lap", "%d", "<i8"), ("time_s", "%.6f", "<f8"),
+            ("cnts_m", "%.6f", "<f8")]
+    spec += [(f"cntl_{ODOMETER_LETTERS[i]}_m", "%.6f", "<f8") for i in range(d.n_odometers)]
+    spec += [("k", "%.6g", "<f8"), ("k_smooth", "%.6g", "<f8"), ("k_median", "%.6g", "<f8"),
+             ("phi_deg", "%.3f", "<f8"), ("direction_deg", "%.3f", "<f8"),
+             ("strain", "%.6g", "<f8"), ("roll_deg", "%.4f", "<f4"),
+             ("pitch_deg", "%.4f", "<f4"), ("yaw_deg", "%.4f", "<f4")]
     if result.robust is not None:
-        cols += [("robust_m", result.robust.distance_m, "%.6f"),
-                 ("robust_confidence", result.robust.confidence, "%.3f")]
+        spec += [("robust_m", "%.6f", "<f8"), ("robust_confidence", "%.3f", "<f8")]
     if d.truth_m is not None:
-        cols.append(("truth_m", d.truth_m, "%.6f"))
-    names = [c[0] for c in cols]
-    table = np.column_stack([np.asarray(c[1], dtype=np.float64) for c in cols]) \
-        if d.n_samples else np.zeros((0, len(cols)))
-    return names, table, [c[2] for c in cols]
+        spec.append(("truth_m", "%.6f", "<f8"))
+    return spec
+
+
+class _SampleRows:
+    """The samples table's columns for consecutive blocks of rows, from the stored
+    arrays and the records (the per-wheel CntL carried from block to block as exact
+    integer counts, so nothing of size (M, N) is ever built)."""
+
+    def __init__(self, result: AnalysisResult) -> None:
+        self.result = result
+        d = result.distance
+        self.counts = np.zeros(d.n_odometers, np.int64)  # counts before the next block
+        self.robust_m = 0.0
+        self.next = 0
+
+    def block(self, a: int, b: int) -> dict[str, np.ndarray]:
+        """Columns of rows ``a:b``; blocks must be asked for in order, from row 0."""
+        if a != self.next:
+            raise ValueError("blocks must follow each other")
+        r = self.result
+        d, p, rec = r.distance, r.curvature, r.records
+        cols: dict[str, np.ndarray] = {
+            "record": np.arange(a, b), "sample_index": rec["sample_index"][a:b],
+            "position": rec["position"][a:b], "status": rec["status"][a:b],
+            "lap": r.lap[a:b], "time_s": d.time_s[a:b], "cnts_m": d.cnts_m[a:b]}
+        steps = d.steps(slice(a, b))
+        counts = np.cumsum(steps, axis=0) + self.counts
+        if b > a:
+            self.counts = counts[-1].copy()
+        for i in range(d.n_odometers):
+            cols[f"cntl_{ODOMETER_LETTERS[i]}_m"] = counts[:, i] / d.counts_per_m[i]
+        cols.update(k=p.k[a:b], k_smooth=p.k_smooth[a:b], k_median=p.k_median[a:b],
+                    phi_deg=p.phi_deg[a:b], direction_deg=p.direction_deg[a:b],
+                    strain=p.strain[a:b], roll_deg=rec["imu_roll"][a:b],
+                    pitch_deg=rec["imu_pitch"][a:b], yaw_deg=rec["imu_yaw"][a:b])
+        if r.robust is not None:
+            ds = r.robust.ds_m[a:b]
+            # the cumulative sum continued from the previous block, as one np.cumsum
+            run = np.cumsum(np.concatenate([[self.robust_m], ds]))[1:] if a else np.cumsum(ds)
+            if b > a:
+                self.robust_m = float(run[-1])
+            cols["robust_m"] = run
+            cols["robust_confidence"] = r.robust.confidence[a:b]
+        if d.truth_m is not None:
+            cols["truth_m"] = d.truth_m[a:b]
+        self.next = b
+        return cols
+
+
+def sample_columns(result: AnalysisResult) -> tuple[list[str], np.ndarray, list[str]]:
+    """(names, (M, C) float64 table, printf formats) of ``samples.csv``, whole (8 M C
+    bytes: the writers go block by block instead)."""
+    spec = _sample_spec(result)
+    m = result.distance.n_samples
+    cols = _SampleRows(result).block(0, m)
+    table = np.column_stack([np.asarray(cols[name], dtype=np.float64) for name, _, _ in spec]) \
+        if m else np.zeros((0, len(spec)))
+    return [c[0] for c in spec], table, [c[1] for c in spec]
 
 
 def write_samples_csv(result: AnalysisResult, path: str | Path) -> Path:
     """The per-sample table as CSV (columns from :func:`sample_columns`: record,
     sample_index, position, status, lap, time_s, cnts_m, cntl_<A..>_m, k, k_smooth,
     k_median, phi_deg, direction_deg, strain, roll/pitch/yaw_deg, [robust_m,
-    robust_confidence], [truth_m]); NaN is written as ``nan``."""
+    robust_confidence], [truth_m]); NaN is written as ``nan``. Written :data:`ROWS`
+    rows at a time (the bytes of ``numpy.savetxt`` of the whole table)."""
     path = Path(path)
-    names, table, fmts = sample_columns(result)
+    spec = _sample_spec(result)
+    line = ",".join(c[1] for c in spec)
+    rows = _SampleRows(result)
+    m = result.distance.n_samples
     with open(path, "w") as f:
-        f.write(",".join(names) + "\n")
-        if len(table):
-            np.savetxt(f, table, fmt=fmts, delimiter=",")
+        f.write(",".join(c[0] for c in spec) + "\n")
+        for a in range(0, m, ROWS):
+            cols = rows.block(a, min(a + ROWS, m))
+            table = np.column_stack([np.asarray(cols[name], dtype=np.float64)
+                                     for name, _, _ in spec])
+            f.write("".join([line % tuple(r) + "\n" for r in table.tolist()]))
     return path
+
+
+def write_samples_npz(result: AnalysisResult, path: str | Path) -> Path:
+    """The per-sample table as an uncompressed NPZ (``numpy.load``): one array per
+    column of :func:`sample_columns`, same names, int64 for the integer columns, the
+    IMU angles as the records' float32, float64 otherwise (the values the CSV prints,
+    unrounded). Written column by column: one column in memory at a time."""
+    import zipfile
+
+    path = Path(path)
+    spec = _sample_spec(result)
+    m = result.distance.n_samples
+    with zipfile.ZipFile(path, "w", compression=zipfile.ZIP_STORED, allowZip64=True) as z:
+        for name, _, dtype in spec:
+            column = np.ascontiguousarray(_sample_column(result, name, m), dtype=dtype)
+            with z.open(f"{name}.npy", "w", force_zip64=True) as f:
+                np.lib.format.write_array(f, column, allow_pickle=False)
+            del column
+    return path
+
+
+def _sample_column(result: AnalysisResult, name: str, m: int) -> np.ndarray:
+    """One whole column of the samples table (the values :class:`_SampleRows` gives)."""
+    d, p, rec = result.distance, result.curvature, result.records
+    if name == "record":
+        return np.arange(m)
+    if name in ("sample_index", "position", "status"):
+        return rec[name]
+    if name == "lap":
+        return result.lap
+    if name.startswith("cntl_"):
+        return d.cntl_column(ODOMETER_LETTERS.index(name[5]))
+    if name in ("roll_deg", "pitch_deg", "yaw_deg"):
+        return rec["imu_" + name[: -len("_deg")]]
+    if name in ("time_s", "cnts_m", "truth_m"):
+        return getattr(d, name)
+    if name == "robust_m":
+        return result.robust.distance_m
+    if name == "robust_confidence":
+        return result.robust.confidence
+    return getattr(p, name)
