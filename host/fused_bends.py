@@ -43,7 +43,9 @@ Detection (:func:`detect_fused_bends`):
    their common edge from a fit of two straight lines (in the sample number) meeting
    there, the edge itself moved to where that fit is best when the kink stands out of
    the heading noise (the odometers' median can lag a direction change under slip);
-   at the first or last record of the run, a straight-line fit to the part's own end.
+   where the records start or end beside a part with fewer than
+   ``heading_samples / 4`` samples beyond it, a straight-line fit to the part's own end
+   up to the first or last record (a bend cut by the run's end is measured up to there).
    The angle is the angle between the two headings (so back-to-back bends each get
    their own), the IMU direction the direction of the heading change in the gravity
    frame of the mean heading; parts next to each other that the IMU sees turning the
@@ -334,6 +336,59 @@ def _junction(u: np.ndarray, valid: np.ndarray, c: int, lo: int, hi: int, fit: i
     return j, h / np.linalg.norm(h), kink
 
 
+def _refine_edges(parts: list[tuple[int, int]], kp: np.ndarray, d: np.ndarray, w: int
+                  ) -> list[tuple[int, int]]:
+    """Edges of each part moved onto the raw samples (step 3): a sample is *bend-like*
+    when its plausible K projected on the part's direction is at least half the part's
+    median K and its K at most twice it, *straight-like* when its K is below half; slip
+    samples (NaN, or K off the part's direction) are neither. A tool bounces where its
+    wheels cross the welds at a fitting's ends, so slip starts at a bend's start and at
+    its end, and lasts a few samples after each: the refined start is the first sample
+    after the last straight-like one before the part (within ``w`` samples of the
+    median's edge; the median leans towards the side with more valid samples), the
+    refined end the last bend-like sample before the first one that is not. Edges two
+    parts share are left alone."""
+    out = []
+    m = len(kp)
+    for i, (a, b) in enumerate(parts):
+        kk = kp[a:b][np.isfinite(kp[a:b])]
+        if not kk.size:
+            out.append((a, b))
+            continue
+        k0 = float(np.median(kk))
+        ux = float(np.nansum(kp[a:b] * np.cos(d[a:b])))
+        uy = float(np.nansum(kp[a:b] * np.sin(d[a:b])))
+        norm = math.hypot(ux, uy)
+        if not norm > 0:
+            out.append((a, b))
+            continue
+        with np.errstate(invalid="ignore"):
+            proj = kp * (np.cos(d) * ux + np.sin(d) * uy) / norm
+            bend = (proj >= 0.5 * k0) & (kp <= 2.0 * k0)
+            straight = kp < 0.5 * k0
+        lo_lim = parts[i - 1][1] if i > 0 else 0
+        hi_lim = parts[i + 1][0] if i + 1 < len(parts) else m
+        na, nb = a, b
+        if not (i > 0 and lo_lim >= a):
+            j = a - 1
+            while j >= max(a - w, lo_lim) and not straight[j]:
+                na = j
+                j -= 1
+            if na == a:  # the median started early: past straight-like samples inside
+                while na < min(a + w // 2, b - 1) and straight[na]:
+                    na += 1
+        if not (i + 1 < len(parts) and hi_lim <= b):
+            j = b
+            while j < min(b + w, hi_lim) and bend[j]:
+                nb = j + 1
+                j += 1
+            if nb == b:  # back to the last bend-like sample
+                while nb > max(b - w // 2, na + 1) and not bend[nb - 1]:
+                    nb -= 1
+        out.append((na, nb) if nb > na else (a, b))
+    return out
+
+
 def detect_fused_bends(
     s_m: np.ndarray,
     k: np.ndarray,
@@ -437,6 +492,7 @@ def detect_fused_bends(
                 continue
         merged.append([a, b])
     merged = [(a, b) for a, b in merged if abs(s[b - 1] - before[a]) >= p.min_length_m]
+    merged = _refine_edges(merged, kp, d, p.median_window)
 
     # step 4: headings at the edges; parts the IMU sees turning the same way are one
     sigma = _heading_noise_deg(u, valid) if imu else math.nan
@@ -453,20 +509,27 @@ def detect_fused_bends(
         elif i > 0 and prev_end >= a - 1:
             h0, n0 = _mean_heading(u, valid, a - p.junction_samples, a + p.junction_samples)
         else:
-            lo = max(prev_end + p.heading_margin, a - p.heading_margin - p.heading_samples)
+            lo = max(prev_end + p.heading_margin if i > 0 else 0,
+                     a - p.heading_margin - p.heading_samples)
             h0, n0 = _mean_heading(u, valid, lo, a - p.heading_margin)
         if i + 1 < len(parts) and next_start <= b + 1 and next_start in junctions:
             h1, n1 = junctions[next_start], 2 * p.junction_samples
         elif i + 1 < len(parts) and next_start <= b + 1:
             h1, n1 = _mean_heading(u, valid, b - p.junction_samples, b + p.junction_samples)
         else:
-            hi = min(next_start - p.heading_margin, b + p.heading_margin + p.heading_samples)
+            hi = min(next_start - p.heading_margin if i + 1 < len(parts) else m,
+                     b + p.heading_margin + p.heading_samples)
             h1, n1 = _mean_heading(u, valid, b + p.heading_margin, hi)
         fit = 2 * p.junction_samples
-        if h0 is None and i == 0 and a - p.heading_margin <= 0:
-            h0, n0 = _edge_heading(u, valid, a, a + fit, a)
-        if h1 is None and i + 1 == len(parts) and b + p.heading_margin >= m:
-            h1, n1 = _edge_heading(u, valid, b - fit, b, b - 1)
+        few = max(p.heading_samples // 4, 1)
+        # the records start or end beside the part: fit its own end, up to the first or
+        # last record (a bend cut by the end of the run is measured up to there)
+        if (i == 0 and (h0 is None or n0 < few)
+                and a - p.heading_margin - p.heading_samples <= 0):
+            h0, n0 = _edge_heading(u, valid, 0, min(a + fit, b), 0)
+        if (i + 1 == len(parts) and (h1 is None or n1 < few)
+                and b + p.heading_margin + p.heading_samples >= m):
+            h1, n1 = _edge_heading(u, valid, max(b - fit, a), m, m - 1)
         if h0 is None or h1 is None:
             return math.nan, math.nan, 0
         turn = math.degrees(math.acos(float(np.clip(np.dot(h0, h1), -1.0, 1.0))))

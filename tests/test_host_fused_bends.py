@@ -134,6 +134,24 @@ def test_slip_is_not_a_bend():
     assert alone[0].start_m == pytest.approx(3.0, abs=0.05)
 
 
+def test_bounces_at_the_welds_do_not_move_the_edges():
+    """A wheel bounces where it crosses the weld at each end of an elbow: a few samples
+    the curvature rejects (K r = 2) from the first sample of the elbow on, and from its
+    last one on. The median alone leans the start inwards; the edges stay within 2 cm,
+    and the radius (median plausible K) is the elbow's."""
+    arc = math.radians(45.0) / K_ELBOW
+    tr, edges = trace([(2.0, 0.0, 0.0), (arc, K_ELBOW, 0.0), (2.0, 0.0, 0.0)], seed=19)
+    k = tr["k"].copy()
+    first, last = round(edges[1] / DS), round(edges[2] / DS) - 1
+    k[first + 1:first + 7] = 2.0 / R_ODO
+    k[last + 1:last + 6] = 2.0 / R_ODO
+    (b,) = detect_fused_bends(**{**tr, "k": k})
+    assert b.start_m == pytest.approx(edges[1], abs=0.02)
+    assert b.end_m == pytest.approx(edges[2], abs=0.02)
+    assert b.radius_m == pytest.approx(1 / K_ELBOW, rel=0.02)
+    assert b.angle_deg == pytest.approx(45.0, abs=2.0)
+
+
 def test_the_edge_of_the_run_gets_its_heading_from_the_bend_itself():
     arc = math.radians(45.0) / K_ELBOW
     tr, _ = trace([(2.0, 0.0, 0.0), (arc, K_ELBOW, 0.0)], seed=9)
