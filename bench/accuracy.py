@@ -11,10 +11,14 @@ The figures are those of the analysis' own outputs:
 
 - distance: CntS and the best CntL at the last sample against the true centreline
   distance (:class:`odoscope.host.distance.DistanceErrors`);
-- bends: :func:`odoscope.host.bends.detect_bends`' list paired with the truth's elbows
-  by :func:`odoscope.host.bends.match_bends` (the analysis' default tolerance): angle
-  (odometers, and the IMU heading change ``imu_turn_deg``), radius, direction, start
-  and end, hits, misses and false alarms.
+- bends: the analysis' bend list (the fused list of :mod:`odoscope.host.fused_bends`)
+  paired with the truth's elbows (directions gravity referenced,
+  :func:`odoscope.host.fused_bends.gravity_referenced_elbows`) by
+  :func:`odoscope.host.bends.match_bends` (the analysis' default tolerance): angle,
+  the IMU heading change ``imu_turn_deg``, radius, direction, start and end, hits,
+  misses and false alarms; beside it, as the baseline, the running-median detector
+  (:func:`odoscope.host.bends.detect_bends`) on the same analysis
+  (:func:`median_result`).
 
 The same functions measure any later estimator: :func:`run_one` gives the
 :class:`RunMetrics` of one run, :func:`summarise` the figures of a configuration,
@@ -37,14 +41,16 @@ import tempfile
 import time
 from collections.abc import Callable, Iterable, Sequence
 from concurrent.futures import ProcessPoolExecutor
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from datetime import UTC, datetime
 from pathlib import Path
 
 import numpy as np
 
 from odoscope.host.analysis import AnalysisResult, analyze
-from odoscope.host.bends import BendParams
+from odoscope.host.bends import BendParams, detect_bends, match_bends
+from odoscope.host.format import Status
+from odoscope.host.fused_bends import FusedBendParams, gravity_referenced_elbows
 from odoscope.host.image import write_image
 from odoscope.host.reader import read_image
 from odoscope.sim import golden
@@ -60,6 +66,7 @@ __all__ = [
     "configurations",
     "elbow_classes",
     "measure",
+    "median_result",
     "random_available",
     "render",
     "run_all",
@@ -80,7 +87,9 @@ OPPOSITE_TOL_DEG = 1.0
 DIRECTION_WRONG_DEG = 30.0
 #: Length of the random pipelines (metres; one pass, open line).
 RANDOM_LENGTH_M = 150.0
-#: The analysis' bend detector settings (the defaults ``analyze`` uses).
+#: The analysis' bend detector settings (the defaults ``analyze`` uses): the fused
+#: list's, and the running-median detector's (measured beside it as the baseline).
+FP = FusedBendParams()
 BP = BendParams()
 
 
@@ -116,6 +125,9 @@ class RunMetrics:
       ``chainage_start_err_m``/``chainage_end_err_m`` (the bend list's CntS positions
       against the elbow's true positions).
     - ``false_alarms``: detected bends paired with no elbow; ``seconds``: wall time.
+    - ``baseline``: the same figures of the running-median detector
+      (:func:`odoscope.host.bends.detect_bends`, ``odoscope analyze``'s list before
+      the fused one) on the same analysis, or None.
     """
 
     spec: RunSpec
@@ -140,6 +152,7 @@ class RunMetrics:
     chainage_end_err_m: np.ndarray
     false_alarms: int
     seconds: float = 0.0
+    baseline: RunMetrics | None = None
 
     @property
     def elbows(self) -> int:
@@ -207,9 +220,26 @@ def elbow_classes(pipeline: Pipeline) -> tuple[np.ndarray, np.ndarray, np.ndarra
     return fld, opp, np.array(kinds, dtype=object)
 
 
+def median_result(result: AnalysisResult, truth) -> AnalysisResult:
+    """``result`` with the running-median detector's bend list and its match (the
+    arguments ``analyze`` gives that detector with ``bend_detector="median"``)."""
+    d, prof, rec, hdr = result.distance, result.curvature, result.records, result.header
+    imu_valid = (rec["status"].astype(np.int64) & Status.IMU_STALE) == 0
+    bends = detect_bends(
+        d.cnts_m, prof.k, phi_deg=prof.phi_deg, direction_deg=prof.direction_deg,
+        laps=result.lap, sample_index=d.sample_index, true_m=d.truth_m,
+        odometer_angles_deg=[a for a, u in zip(hdr.angle_deg, prof.used, strict=True) if u],
+        odometer_radius_m=hdr.odometer_radius_m, yaw_deg=rec["imu_yaw"],
+        pitch_deg=rec["imu_pitch"], imu_valid=imu_valid, k_median=prof.k_median, params=BP)
+    match = match_bends(bends, gravity_referenced_elbows(truth),
+                        tolerance_m=result.params["match_tolerance_m"])
+    return replace(result, bends=bends, match=match, bend_detector="median")
+
+
 def measure(result: AnalysisResult, pipeline: Pipeline, spec: RunSpec,
-            seconds: float = 0.0) -> RunMetrics:
-    """The :class:`RunMetrics` of an analysis made with the run's truth."""
+            seconds: float = 0.0, baseline: AnalysisResult | None = None) -> RunMetrics:
+    """The :class:`RunMetrics` of an analysis made with the run's truth (and of
+    ``baseline``, the same analysis with another bend list, in ``baseline``)."""
     err = result.distance.errors
     match = result.match
     if err is None or match is None:
@@ -245,7 +275,8 @@ def measure(result: AnalysisResult, pipeline: Pipeline, spec: RunSpec,
         end_err_m=np.asarray(match.end_errors_m, float),
         chainage_start_err_m=per_pair(lambda b, e: b.start_m - e.start_m),
         chainage_end_err_m=per_pair(lambda b, e: b.end_m - e.end_m),
-        false_alarms=match.n_false_positives, seconds=seconds)
+        false_alarms=match.n_false_positives, seconds=seconds,
+        baseline=measure(baseline, pipeline, spec) if baseline is not None else None)
 
 
 def run_one(spec: RunSpec, workdir: str | Path | None = None) -> RunMetrics:
@@ -261,7 +292,8 @@ def run_one(spec: RunSpec, workdir: str | Path | None = None) -> RunMetrics:
         write_image(path, run.header, records)
         image = read_image(path)
     result = analyze(image, run.truth, None, plots=False)
-    return measure(result, pipeline, spec, time.perf_counter() - t0)
+    return measure(result, pipeline, spec, time.perf_counter() - t0,
+                   baseline=median_result(result, run.truth))
 
 
 def run_all(specs: Sequence[RunSpec], workers: int = 2,
@@ -314,6 +346,7 @@ class Summary:
     runs: list[RunMetrics] = field(repr=False)
     v: dict[str, float]
     kinds: dict[str, tuple[int, int]] = field(default_factory=dict)
+    baseline: Summary | None = None
 
 
 def summarise(name: str, runs: Sequence[RunMetrics]) -> Summary:
@@ -372,13 +405,28 @@ def summarise(name: str, runs: Sequence[RunMetrics]) -> Summary:
     v["opposite_found"] = int(sum(np.count_nonzero(o & r.elbow_found)
                                   for o, r in zip(opp, runs, strict=True)))
     v["seconds"] = float(sum(r.seconds for r in runs))
+    # shares of the pairs within issue 11's goals (percent; NaN without pairs)
+    a = _cat(runs, "angle_err_deg")
+    s_e, e_e = _cat(runs, "start_err_m"), _cat(runs, "end_err_m")
+
+    def share(ok: np.ndarray) -> float:
+        return 100.0 * float(np.mean(ok)) if ok.size else float("nan")
+
+    v["angle_within_2_pct"] = share(np.abs(a) <= 2.0)
+    v["radius_within_5_pct"] = share(np.abs(rad_pct) <= 5.0)
+    v["radius_within_10_pct"] = share(np.abs(rad_pct) <= 10.0)
+    v["direction_within_5_pct"] = share(np.abs(d) <= 5.0)
+    v["edges_within_5cm_pct"] = share((np.abs(s_e) <= 0.05) & (np.abs(e_e) <= 0.05))
     kinds: dict[str, list[int]] = {}
     for r in runs:
         for k, f in zip(r.elbow_kind, r.elbow_found, strict=True):
             row = kinds.setdefault(str(k), [0, 0])
             row[0] += int(f)
             row[1] += 1
-    return Summary(name, runs, v, {k: (a, b) for k, (a, b) in kinds.items()})
+    base = ([r.baseline for r in runs] if runs and all(r.baseline is not None for r in runs)
+            else None)
+    return Summary(name, runs, v, {k: (a, b) for k, (a, b) in kinds.items()},
+                   baseline=summarise(name, base) if base is not None else None)
 
 
 # --------------------------------------------------------------------------- configurations
@@ -435,9 +483,45 @@ def _name(n: int, slip: str = "paper", sd: float = 10) -> str:
     return f"paper circuit, slip {slip}, {n} odometers, Sd {sd:g} mm"
 
 
-def _issue_rows(s: dict[str, Summary]) -> list[tuple[str, str, str, str, str]]:
-    """(measure, configuration, today, goal, why) of issue 11's table."""
-    rows = []
+def _angle(x: Summary) -> str:
+    v = x.v
+    return (f"mean {_f(v['angle_mean_abs'], '.2f')} deg, max {_f(v['angle_max_abs'], '.1f')},"
+            f" bias {_f(v['angle_bias'], '+.2f')}; {_f(v['angle_within_2_pct'], '.0f')} % "
+            "within 2 deg")
+
+
+def _radius(x: Summary) -> str:
+    v = x.v
+    return (f"mean {_f(v['radius_mean_abs_pct'], '.1f')} %, max "
+            f"{_f(v['radius_max_abs_pct'], '.1f')} %; {_f(v['radius_within_5_pct'], '.0f')} / "
+            f"{_f(v['radius_within_10_pct'], '.0f')} % within 5 / 10 %")
+
+
+def _direction(x: Summary) -> str:
+    v = x.v
+    return (f"median {_f(v['direction_median_abs'], '.2f')} deg; "
+            f"{_f(v['direction_within_5_pct'], '.0f')} % within 5 deg; "
+            f"{v['direction_wrong']} of {v['pairs']} off by > 30 deg")
+
+
+def _position(x: Summary) -> str:
+    v = x.v
+    return (f"edges {_f(v['start_mean_abs_m'], '.3f')} / {_f(v['end_mean_abs_m'], '.3f')} m "
+            f"({_f(v['edges_within_5cm_pct'], '.0f')} % within 0.05 m); chainage "
+            f"{_f(v['chainage_start_mean_abs_m'], '.2f')} / "
+            f"{_f(v['chainage_end_mean_abs_m'], '.2f')} m")
+
+
+def _kind(x: Summary, kind: str) -> str:
+    a, b = x.kinds.get(kind, (0, 0))
+    return f"{a} of {b} found"
+
+
+def _issue_rows(s: dict[str, Summary]) -> list[tuple[str, str, str, str, str, str]]:
+    """(measure, configuration, before: the running-median detector, now: the fused
+    list, goal, why) of issue 11's table; distance rows show the same figure twice (the
+    distance estimators are those of both lists)."""
+    rows: list[tuple[str, ...]] = []
 
     def get(name: str) -> Summary | None:
         return s.get(name)
@@ -446,12 +530,12 @@ def _issue_rows(s: dict[str, Summary]) -> list[tuple[str, str, str, str, str]]:
         x = get(_name(n))
         if x:
             v = x.v
+            text = (f"CntS {_f(v['cnts_mean'], '+.2f')} % (worst "
+                    f"{_f(v['cnts_worst'], '+.2f')} %); bend-corrected "
+                    f"{_f(v['robust_mean'], '+.2f')} %; best CntL {_f(v['cntl_mean'], '+.2f')} %")
             rows.append((
                 f"distance, {n} odometers", f"paper circuit, slip paper, {len(x.runs)} seed"
-                + ("s" if len(x.runs) != 1 else ""),
-                f"CntS {_f(v['cnts_mean'], '+.2f')} % (worst {_f(v['cnts_worst'], '+.2f')} "
-                f"%); bend-corrected {_f(v['robust_mean'], '+.2f')} %; best CntL "
-                f"{_f(v['cntl_mean'], '+.2f')} %", GOALS[key],
+                + ("s" if len(x.runs) != 1 else ""), text, text, GOALS[key],
                 "CntS is the count of Sd steps of whichever wheel is fastest: every wheel's "
                 f"creep ({100 * PAPER.creep:g} % in the preset) takes distance off it, while "
                 "in every elbow "
@@ -466,13 +550,13 @@ def _issue_rows(s: dict[str, Summary]) -> list[tuple[str, str, str, str, str]]:
     nones = [x for x in nones if x]
     if nones:
         cntl = max(nones, key=lambda x: abs(x.v["cntl_worst"]))
+        text = ("CntS " + ", ".join(f"{_f(x.v['cnts_mean'], '+.2f')} % "
+                                    f"({x.name.split(', ')[2]})" for x in nones)
+                + "; bend-corrected worst "
+                + f"{_f(max((x.v['robust_worst'] for x in nones), key=abs), '+.3f')} %"
+                + f"; best CntL worst {_f(cntl.v['cntl_worst'], '+.2f')} %")
         rows.append((
-            "distance, no slip", "paper circuit, slip none, 3/4/8 odometers",
-            "CntS " + ", ".join(f"{_f(x.v['cnts_mean'], '+.2f')} % ({x.name.split(', ')[2]})"
-                                for x in nones)
-            + "; bend-corrected worst "
-            + f"{_f(max((x.v['robust_worst'] for x in nones), key=abs), '+.3f')} %"
-            + f"; best CntL worst {_f(cntl.v['cntl_worst'], '+.2f')} %",
+            "distance, no slip", "paper circuit, slip none, 3/4/8 odometers", text, text,
             GOALS["distance_none"],
             "Without slip CntS still follows the outermost wheel in every elbow, 2 pi r c "
             f"too long per 360 deg of turn (r = {ODOMETER_RADIUS_M:g} m): a few percent "
@@ -480,98 +564,130 @@ def _issue_rows(s: dict[str, Summary]) -> list[tuple[str, str, str, str, str]]:
             "each long counter is exact for its own wheel's path, which differs from the "
             "centreline by r times the turn projected on that wheel's side."))
     three, eight = get(_name(3)), get(_name(8))
-    nan = float("nan")
     none3 = get(_name(3, "none"))
-    nv = none3.v if none3 else {}
+    rnd = {x.name.split(", ")[2]: x for k, x in s.items() if k.startswith("random pipelines")}
+    r3 = rnd.get("3 odometers")
 
-    def nf(key: str, fmt: str) -> str:
-        return _f(nv.get(key, nan), fmt)
+    def pair(x: Summary | None, f: Callable[[Summary], str]) -> tuple[str, str]:
+        if x is None:
+            return "-", "-"
+        return (f(x.baseline) if x.baseline is not None else "-"), f(x)
 
     if three:
-        v = three.v
-        extra = f"; 8 odometers {_f(eight.v['angle_mean_abs'], '.1f')} deg" if eight else ""
-        rows.append((
-            "bend angle", "paper circuit, slip paper, 3 odometers",
-            f"odometers: mean {_f(v['angle_mean_abs'], '.1f')} deg, max "
-            f"{_f(v['angle_max_abs'], '.1f')}, bias {_f(v['angle_bias'], '+.1f')}{extra}; "
-            f"IMU turn: mean {_f(v['imu_angle_mean_abs'], '.1f')} deg, bias "
-            f"{_f(v['imu_angle_bias'], '+.1f')}", GOALS["angle"],
-            "The angle is the median K summed over the centreline arc, the arc being the "
-            "bend's CntS steps divided by 1 + K r c, the outer wheel's excess, which is "
-            f"right without slip (bias {nf('angle_bias', '+.1f')} deg with slip none); in "
-            f"the preset's elbows the wheels lose contact often "
-            f"({PAPER.elbow_bounce_rate_per_m:g} bounces per metre), "
-            "another wheel triggers the samples, CntS over-reads less and the division "
-            "cuts the arc short, so the angle comes out short; the IMU heading change "
-            "across the bend does not depend on the wheels."))
-    for key, x in (("radius_8", eight), ("radius_3", three)):
+        rows.append(("bend angle", "paper circuit, slip paper, 3 odometers",
+                     *pair(three, _angle), GOALS["angle"],
+                     "The angle is the IMU heading change across the bend: the mean heading "
+                     f"of up to {FP.heading_samples} samples on the straight each side "
+                     "(the MTi-30's 1 deg of yaw noise averages to a few hundredths), "
+                     "which no wheel slip reaches; the median detector summed the "
+                     "median K over an arc that slip in the elbows cuts short."))
+    if r3:
+        rows.append(("bend angle", f"{len(r3.runs)} random pipelines, 3 odometers",
+                     *pair(r3, _angle), GOALS["angle"],
+                     "Where two bends touch, the heading at their common edge comes from two "
+                     "straight lines fitted to the heading either side, so each gets its own "
+                     "turn; the maxima are back-to-back elbows of one radius in one plane "
+                     "and direction, one circular arc to both instruments, found as one "
+                     "bend with the angle of both."))
+    for key, x, n in (("radius_8", eight, 8), ("radius_3", three, 3)):
         if x:
-            v = x.v
-            n = int(key[-1])
-            ref = get(_name(n, "none"))
-            rows.append((
-                f"bend radius, {n} odometers", "paper circuit, slip paper",
-                f"mean {_f(v['radius_mean_abs_pct'], '.1f')} %, max "
-                f"{_f(v['radius_max_abs_pct'], '.1f')} % ({_f(v['radius_mean_abs_m'], '.3f')}"
-                " m)", GOALS[key],
-                "The radius is 1 over the arc-weighted mean of the median K, from which the "
-                "arc's error cancels; what moves it is the slip inside the elbow that the "
-                f"median lets through (bursts longer than half its {BP.median_window}-sample "
-                f"window, partial slip under the K r {BP.max_kr:g} rejection)"
-                + (f"; slip none gives {_f(ref.v['radius_mean_abs_pct'], '.1f')} %"
-                   if ref else "") + "."))
+            rows.append((f"bend radius, {n} odometers", "paper circuit, slip paper",
+                         *pair(x, _radius), GOALS[key],
+                         "1 over the median of the plausible per-sample K of the bend "
+                         "(K r <= "
+                         f"{FP.max_kr:g}): the wheels' ratio holds inside the elbow between "
+                         "contact losses, while the bend's edges, and so arc / angle, move "
+                         "with the bounces at its ends; what is left is the partial slip "
+                         "the median keeps"
+                         + (f" (slip none: {_f(none3.v['radius_mean_abs_pct'], '.1f')} %)"
+                            if none3 and n == 3 else "") + "."))
+    for x in rnd.values():
+        n = x.name.split(", ")[2]
+        rows.append((f"bend radius, {n}", f"{len(x.runs)} random pipelines",
+                     *pair(x, _radius), GOALS["radius_8" if n.startswith("8") else "radius_3"],
+                     "As on the test circuit; the field bends' 0.1-0.2 1/m are read through "
+                     "the straights' ~0.01 1/m of noise, and merged back-to-back elbows "
+                     "count against it."))
     if three:
-        v = three.v
-        rows.append((
-            "bend direction", "paper circuit, slip paper, 3 odometers",
-            f"median {_f(v['direction_median_abs'], '.1f')} deg, "
-            f"{v['direction_wrong']} of {v['pairs']} off by > 30 deg"
-            + (f"; 8 odometers median {_f(eight.v['direction_median_abs'], '.1f')} deg"
-               if eight else ""), GOALS["direction"],
-            "The direction is the circular mean of phi + IMU roll over the bend's steady "
-            "samples (raw K within a factor 2 of the median): exact without slip (median "
-            f"{nf('direction_median_abs', '.1f')} deg with slip none), tilted by the samples "
-            "in which a wheel slips partly (eq. 17 reads the slipping wheel as the inside "
-            "of a bend) that this filter keeps."))
-    rnd = [x for k, x in s.items() if k.startswith("random pipelines")]
-    if rnd:
-        for x in rnd:
-            n = x.name.split(", ")[2]
-            rows.append((
-                f"field bends R 20-40 D, {n}", f"{len(x.runs)} random pipelines",
-                f"{x.v['field_found']} of {x.v['field']} found (bends >= 5 deg)",
-                GOALS["field"],
-                "A field bend's K is 1/R, 0.1-0.2 1/m at 20-40 D on this 10 in line, far "
-                f"below the detector's {BP.threshold:g} 1/m threshold, which was set between "
-                "the straights' noise and the test circuit's 1.5D elbows (5D elbows, "
-                "0.79 1/m, are missed for the same reason)."))
-            rows.append((
-                f"opposite elbows, no spool, {n}", f"{len(x.runs)} random pipelines",
-                f"{x.v['opposite_found']} of {x.v['opposite']} found", GOALS["opposite"],
-                "Two elbows joined without a spool give one run of median K above the "
-                "threshold (the direction flips, K does not fall), so the detector makes "
-                "one bend of them, whose heading change across it, near zero for an "
-                f"S-bend, fails the IMU check (at least {BP.min_turn_deg:g} deg); S-bends "
-                "of 5D elbows or field bends stay below the threshold altogether."))
-    else:
+        rows.append(("bend direction", "paper circuit, slip paper, 3 odometers",
+                     *pair(three, _direction), GOALS["direction"],
+                     "The direction of the IMU heading change in the gravity frame of the "
+                     "mean heading (docs/analysis.md: 0 left, 90 up, 180 right, looking "
+                     "downstream); the odometers' phi + roll, tilted by partial slip, is "
+                     f"used only below {FP.imu_direction_min_turn_deg:g} deg of turn. The "
+                     "one bend off is the run's last elbow, cut by the end of the records."
+                     if three.v["direction_wrong"] else
+                     "The direction of the IMU heading change in the gravity frame of the "
+                     "mean heading (docs/analysis.md: 0 left, 90 up, 180 right, looking "
+                     "downstream); the odometers' phi + roll, tilted by partial slip, is "
+                     f"used only below {FP.imu_direction_min_turn_deg:g} deg of turn."))
+    if r3:
+        rows.append(("bend direction", f"{len(r3.runs)} random pipelines, 3 odometers",
+                     *pair(r3, _direction), GOALS["direction"],
+                     "Against the truth's direction in the same gravity-referenced convention "
+                     "(the pipeline-frame direction of the simulator twists against gravity "
+                     "after inclined straights and 3D bends: "
+                     ":func:`odoscope.host.fused_bends.gravity_referenced_elbows`)."))
+    for x in rnd.values():
+        n = x.name.split(", ")[2]
+        rows.append((f"field bends R 20-40 D, {n}", f"{len(x.runs)} random pipelines",
+                     *pair(x, lambda y: f"{y.v['field_found']} of {y.v['field']} found "
+                           "(bends >= 5 deg)"), GOALS["field"],
+                     "Candidates are samples whose median curvature vector stands "
+                     f"{FP.noise_factor:g} x above the straights' own noise (~0.01 1/m, so "
+                     "~0.06 1/m), not above a fixed 1 1/m; a field bend's 0.1-0.2 1/m is "
+                     "well clear of it, and its IMU turn of 5 deg or more of the "
+                     f"{FP.min_turn_deg:g} deg check."))
+        rows.append((f"opposite elbows, no spool, {n}", f"{len(x.runs)} random pipelines",
+                     *pair(x, lambda y: f"{y.v['opposite_found']} of {y.v['opposite']} "
+                           "found"), GOALS["opposite"],
+                     "The curvature vector turns by 180 deg at the joint: the run is cut "
+                     f"where the direction before and after differ by more than "
+                     f"{FP.split_deg:g} deg, and each part gets its own IMU turn."))
+        rows.append((f"back-to-back elbows, {n}", f"{len(x.runs)} random pipelines",
+                     *pair(x, lambda y: _kind(y, "back-to-back")), GOALS["opposite"],
+                     "Pairs rolled out of plane are cut like opposite elbows (a 90 deg "
+                     "change); pairs of one radius in one plane and direction are one "
+                     "circular arc to both instruments: one bend, paired with one of the "
+                     "two elbows (only the weld between them marks the joint)."))
+    if not rnd:
         rows.append(("field bends, opposite elbows", "random pipelines", "not measured",
-                     f"{GOALS['field']}; {GOALS['opposite']}",
+                     "not measured", f"{GOALS['field']}; {GOALS['opposite']}",
                      "odoscope.sim.random_pipeline was not there when this table was made, "
                      "so this row is left out."))
-    if three:
-        v = three.v
-        rows.append((
-            "bend position (start, end)", "paper circuit, slip paper, 3 odometers",
-            f"edges {_f(v['start_mean_abs_m'], '.3f')} / {_f(v['end_mean_abs_m'], '.3f')} m;"
-            f" chainage {_f(v['chainage_start_mean_abs_m'], '.2f')} / "
-            f"{_f(v['chainage_end_mean_abs_m'], '.2f')} m", GOALS["position"],
-            f"The edges are where the running median crosses the {BP.threshold:g} 1/m "
-            "threshold, within a "
-            f"few mm without slip ({nf('start_mean_abs_m', '.3f')} / "
-            f"{nf('end_mean_abs_m', '.3f')} m with slip none) and moved by the bounces at "
-            "the elbow's ends; the bend list's chainage is CntS, which drifts with its "
-            "distance error lap after lap and is aligned to no reference."))
+    for x, cfg in ((three, "paper circuit, slip paper, 3 odometers"),
+                   (r3, f"{len(r3.runs) if r3 else 0} random pipelines, 3 odometers")):
+        if x:
+            rows.append(("bend position (start, end)", cfg, *pair(x, _position),
+                         GOALS["position"],
+                         "The edges are where the median curvature vector crosses the "
+                         "noise-relative threshold, within a few mm without slip "
+                         + (f"({_f(none3.v['start_mean_abs_m'], '.3f')} / "
+                            f"{_f(none3.v['end_mean_abs_m'], '.3f')} m with slip none) "
+                            if none3 else "")
+                         + "and moved by the contact losses at the elbows' ends; the "
+                         "chainage is the bend-corrected distance (CntS before), whose "
+                         "error grows with the distance run and is aligned to no "
+                         "reference."))
+    fa_now = sum(x.v["false_alarms"] for x in s.values())
+    fa_before = sum(x.baseline.v["false_alarms"] for x in s.values() if x.baseline)
+    rows.append(("false alarms", "every configuration", f"{fa_before}", f"{fa_now}",
+                 "none new",
+                 "A candidate is kept only when the IMU turns by at least "
+                 f"{FP.min_turn_deg:g} deg, {FP.turn_sigma:g} x its own noise and "
+                 f"{FP.min_turn_ratio:g} x the odometers' angle: flanges, valves, branches "
+                 "and slip bursts are curvature to the odometers only."))
     return rows
+
+
+def _with_baseline(summaries: Sequence[Summary]) -> list[tuple[str, dict]]:
+    """(row name, figures) of every summary, each followed by its baseline's."""
+    out = []
+    for x in summaries:
+        out.append((x.name, x.v))
+        if x.baseline is not None:
+            out.append((f"{x.name} (median)", x.baseline.v))
+    return out
 
 
 def _machine() -> str:
@@ -620,10 +736,17 @@ def render(summaries: Sequence[Summary], *, command: str, wall_s: float,
         "analysis' own matcher (overlap or centres within 0.5 m). Errors are measured "
         "minus true.",
         "",
-        "## Today and the goal",
+        "## Before, now and the goal",
         "",
-        "| measure | configuration | today | goal | why today's figure is what it is |",
-        "| --- | --- | --- | --- | --- |",
+        "Before: the running-median detector (`bend_detector=\"median\"`, the bend list "
+        "until the fused one: a fixed 1 1/m threshold on the median K, CntS positions); "
+        "now: the fused bend list `odoscope analyze` writes (docs/analysis.md, \"Bend "
+        "list\"), on the same runs and analyses. Distance rows show the same figure in "
+        "both columns.",
+        "",
+        "| measure | configuration | before (median detector) | now (fused list) | goal "
+        "| why the figure is what it is |",
+        "| --- | --- | --- | --- | --- | --- |",
     ]
     for row in _issue_rows(s):
         lines.append("| " + " | ".join(row) + " |")
@@ -658,18 +781,19 @@ def render(summaries: Sequence[Summary], *, command: str, wall_s: float,
         "Elbows of all runs; hits are elbows paired with a detected bend, false alarms "
         "detected bends paired with none. Edge error: the true distance at the detected "
         "bend's first and last sample against the elbow's start and end (what the "
-        "detector places); chainage error: the bend list's CntS start and end against "
+        "detector places); chainage error: the bend list's start and end (the fused "
+        "list: on the bend-corrected distance; the median detector: on CntS) against "
         "the elbow's true start and end (what an ILI bend list reports). Means of the "
-        "magnitudes, metres.",
+        "magnitudes, metres. Each configuration has a second row, \"(median)\": the "
+        "running-median detector on the same analyses.",
         "",
         "| configuration | elbows | hits | misses | false alarms | start edge | end edge "
         "| start chainage | end chainage |",
         "| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |",
     ]
-    for x in summaries:
-        v = x.v
+    for x, v in _with_baseline(summaries):
         lines.append(
-            f"| {x.name} | {v['elbows']} | {v['hits']} | {v['misses']} | "
+            f"| {x} | {v['elbows']} | {v['hits']} | {v['misses']} | "
             f"{v['false_alarms']} | {_f(v['start_mean_abs_m'], '.3f')} | "
             f"{_f(v['end_mean_abs_m'], '.3f')} | {_f(v['chainage_start_mean_abs_m'], '.2f')}"
             f" | {_f(v['chainage_end_mean_abs_m'], '.2f')} |")
@@ -677,22 +801,21 @@ def render(summaries: Sequence[Summary], *, command: str, wall_s: float,
         "",
         "## Bends: angle, radius, direction",
         "",
-        "Over every hit: angle error from the odometers (the bend list's `angle_deg`) "
-        "and from the IMU (`imu_turn_deg`, the heading change across the bend), mean "
-        "and largest magnitude and the bias (mean signed error), degrees; radius error, "
-        "mean and largest magnitude in percent of the true radius (mean in metres); "
-        "direction error (`direction_deg`, tool-frame phi plus IMU roll, against the "
-        "elbow's direction): median magnitude, and the hits off by more than 30 deg or "
-        "without a direction.",
+        "Over every hit: angle error of the bend list's `angle_deg` (fused: the IMU "
+        "heading change; median detector: the odometers) and of `imu_turn_deg` (the IMU "
+        "heading change as each list measures it), mean and largest magnitude and the "
+        "bias (mean signed error), degrees; radius error, mean and largest magnitude in "
+        "percent of the true radius (mean in metres); direction error (`direction_deg`, "
+        "gravity referenced, against the elbow's direction in the same convention): "
+        "median magnitude, and the hits off by more than 30 deg or without a direction.",
         "",
         "| configuration | angle mean / max / bias | IMU turn mean / max / bias "
         "| radius mean / max % (mean m) | direction median | direction > 30 deg |",
         "| --- | ---: | ---: | ---: | ---: | ---: |",
     ]
-    for x in summaries:
-        v = x.v
+    for x, v in _with_baseline(summaries):
         lines.append(
-            f"| {x.name} | {_f(v['angle_mean_abs'], '.1f')} / {_f(v['angle_max_abs'], '.1f')}"
+            f"| {x} | {_f(v['angle_mean_abs'], '.1f')} / {_f(v['angle_max_abs'], '.1f')}"
             f" / {_f(v['angle_bias'], '+.1f')} | {_f(v['imu_angle_mean_abs'], '.1f')} / "
             f"{_f(v['imu_angle_max_abs'], '.1f')} / {_f(v['imu_angle_bias'], '+.1f')} | "
             f"{_f(v['radius_mean_abs_pct'], '.1f')} / {_f(v['radius_max_abs_pct'], '.1f')} "
@@ -716,12 +839,14 @@ def render(summaries: Sequence[Summary], *, command: str, wall_s: float,
             "| all elbows found | false alarms |",
             "| --- | ---: | ---: | --- | ---: | ---: |",
         ]
-        for x in rnd:
-            v = x.v
-            groups = ", ".join(f"{k} {a} of {b}" for k, (a, b) in x.kinds.items())
-            lines.append(f"| {x.name} | {v['field_found']} of {v['field']} | "
-                         f"{v['opposite_found']} of {v['opposite']} | {groups} | {v['hits']} of "
-                         f"{v['elbows']} | {v['false_alarms']} |")
+        for y in rnd:
+            for x, v, kinds in ((y.name, y.v, y.kinds),
+                                *(((f"{y.name} (median)", y.baseline.v, y.baseline.kinds),)
+                                  if y.baseline is not None else ())):
+                groups = ", ".join(f"{k} {a} of {b}" for k, (a, b) in kinds.items())
+                lines.append(f"| {x} | {v['field_found']} of {v['field']} | "
+                             f"{v['opposite_found']} of {v['opposite']} | {groups} | "
+                             f"{v['hits']} of {v['elbows']} | {v['false_alarms']} |")
     else:
         lines.append("Not measured: `odoscope.sim.random_pipeline` (random pipelines with "
                      "field bends and S-bends, `--circuit random:SEED`) did not exist when "
@@ -731,18 +856,18 @@ def render(summaries: Sequence[Summary], *, command: str, wall_s: float,
         "",
         "## Notes",
         "",
-        f"- Sampling distance: the detector's {BP.median_window}-sample median spans "
+        f"- Sampling distance: both lists' {BP.median_window}-sample median spans "
         f"{BP.median_window} Sd, 0.30 m at Sd 20 mm, as long as the test circuit's elbows "
-        "(0.299 m of arc), so its plateau is shorter than the elbow and angle, radius and "
-        "direction all suffer there; at Sd 5 mm it spans 7.5 cm, and the elbow-zone "
-        "bounces longer than half of that pass into the radius.",
-        "- Random pipelines: two elbows welded back to back come out as one bend, paired "
-        "with one of the two elbows, with the angle "
-        "and the IMU heading change of both: hence the positive angle biases and the "
-        "large maxima there, and the start-edge errors of up to an elbow's length.",
-        "- The IMU heading change (`imu_turn_deg`) is measured between the mean headings "
-        "of a few samples before and after the bend, so it holds for a single bend only; "
-        "it is the analysis' own figure, already in the bend list.",
+        "(0.299 m of arc), so its plateau is shorter than the elbow and the edges and "
+        "radius suffer there; the fused list's angle and direction come from the IMU, "
+        "whose heading is averaged over a number of samples, not metres, so at Sd 20 mm "
+        "it reaches twice as far along the straights.",
+        "- Random pipelines: two elbows of one radius welded back to back in one plane "
+        "and direction come out as one bend, paired with one of the two elbows, with the "
+        "angle of both: hence the positive angle biases and the large maxima there, and "
+        "the start-edge errors of up to an elbow's length.",
+        "- The fused list's `imu_turn_deg` is its `angle_deg`; the median detector's "
+        "`imu_turn_deg` is measured between a few samples before and after the bend.",
         "",
         "## Wall time per configuration",
         "",

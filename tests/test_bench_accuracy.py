@@ -24,6 +24,7 @@ from accuracy import RunMetrics, RunSpec  # noqa: E402
 
 from odoscope.host.analysis import analyze  # noqa: E402
 from odoscope.host.distance import unique_records  # noqa: E402
+from odoscope.host.fused_bends import gravity_referenced_elbows  # noqa: E402
 from odoscope.host.image import write_image  # noqa: E402
 from odoscope.host.reader import read_image  # noqa: E402
 from odoscope.host.robust_distance import robust_distance  # noqa: E402
@@ -68,7 +69,11 @@ def test_run_elbows_and_pairs(one_run, tmp_path):
     # the analysis of the same records, taken apart here
     write_image(tmp_path / "r.img", run.header, records)
     result = analyze(read_image(tmp_path / "r.img"), run.truth, None, plots=False)
-    elbows = [f for f in run.truth.features if f.kind == "elbow"]
+    elbows = [f for f in gravity_referenced_elbows(run.truth) if f.kind == "elbow"]
+    # level circuit: the gravity-referenced directions are the pipeline frame's
+    np.testing.assert_allclose([e.direction_deg % 360.0 for e in elbows],
+                               [f.direction_deg % 360.0 for f in run.truth.features
+                                if f.kind == "elbow"], atol=1e-6)
     used_b: set[int] = set()
     angle, imu, radius, chain_s, chain_e, edge_s, edge_e, direction = ([] for _ in range(8))
     found = np.zeros(len(elbows), bool)
@@ -96,6 +101,15 @@ def test_run_elbows_and_pairs(one_run, tmp_path):
     np.testing.assert_allclose(metrics.direction_err_deg, direction, rtol=0, atol=1e-9)
     np.testing.assert_array_equal(metrics.elbow_found, found)
     assert len(metrics.direction_err_deg) == len(metrics.start_err_m) == metrics.hits
+    # the baseline: the median detector on the same analysis
+    base = accuracy.median_result(result, run.truth)
+    assert base.bend_detector == "median" and result.bend_detector == "fused"
+    assert metrics.baseline is not None and metrics.baseline.baseline is None
+    assert metrics.baseline.hits == base.match.hits
+    np.testing.assert_array_equal(metrics.baseline.angle_err_deg,
+                                  [base.bends[i].angle_deg - base.match.elbows[j].angle_deg
+                                   for i, j in base.match.pairs])
+    assert [b.start_m for b in base.bends] != [b.start_m for b in result.bends]
     assert np.all(np.abs(metrics.direction_err_deg[np.isfinite(
         metrics.direction_err_deg)]) <= 180)
 
@@ -138,6 +152,10 @@ def test_summarise_by_hand():
     assert v["direction_wrong"] == 2  # 40 deg off, and the one without a direction
     assert (v["elbows"], v["hits"], v["misses"], v["false_alarms"]) == (4, 3, 1, 1)
     assert (v["field"], v["field_found"], v["opposite"], v["opposite_found"]) == (2, 1, 2, 1)
+    assert v["angle_within_2_pct"] == pytest.approx(100 / 3)  # -2 in, 4 and -6 out
+    assert (v["radius_within_5_pct"], v["radius_within_10_pct"]) == (0.0, 100.0)  # -10 %
+    assert v["direction_within_5_pct"] == 0.0  # 10, -40 and the unknown one
+    assert v["edges_within_5cm_pct"] == 100.0
     assert v["start_mean_abs_m"] == pytest.approx(0.01)
     assert v["end_mean_abs_m"] == pytest.approx(0.03)
     assert v["chainage_end_mean_abs_m"] == pytest.approx(0.5)
@@ -209,6 +227,18 @@ def test_configurations_and_render():
     assert "| distance, 3 odometers | paper circuit, slip paper, 1 seed | CntS -1.00 %" in text
     assert "| within 0.3 % |" in text and "not measured" in text
     assert f"| {name} | 1 | 1 | 0 | 0 | 0.010 | 0.030 | 0.50 | 0.50 |" in text
+    # with the median detector's figures as the baseline: both columns, and its rows
+    now = _metrics(-1.0, -15.0, [-0.5], [1.0], [True])
+    now.baseline = _metrics(-1.0, -15.0, [-8.0], [20.0], [True, False], false_alarms=2)
+    s = accuracy.summarise(name, [now])
+    assert s.baseline is not None and s.baseline.v["misses"] == 1
+    text = accuracy.render([s], command="bench/accuracy.py", wall_s=1.0, workers=1,
+                           date="2026-01-01", machine="m")
+    assert ("| bend angle | paper circuit, slip paper, 3 odometers | mean 8.00 deg, max 8.0, "
+            "bias -8.00; 0 % within 2 deg | mean 0.50 deg, max 0.5, bias -0.50; 100 % within "
+            "2 deg | within 2 deg |") in text
+    assert f"| {name} (median) | 2 | 1 | 1 | 2 | 0.010 | 0.030 | 0.50 | 0.50 |" in text
+    assert "| false alarms | every configuration | 2 | 0 | none new |" in text
 
 
 def test_main_refuses_bad_arguments(capsys):
