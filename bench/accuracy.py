@@ -578,7 +578,7 @@ def _issue_rows(s: dict[str, Summary]) -> list[tuple[str, str, str, str, str, st
                      *pair(three, _angle), GOALS["angle"],
                      "The angle is the IMU heading change across the bend: the mean heading "
                      f"of up to {FP.heading_samples} samples on the straight each side "
-                     "(the MTi-30's 1 deg of yaw noise averages to a few hundredths), "
+                     "(the MTi-30's 1 deg of yaw noise averages to about 0.2 deg), "
                      "which no wheel slip reaches; the median detector summed the "
                      "median K over an arc that slip in the elbows cuts short."))
     if r3:
@@ -614,12 +614,6 @@ def _issue_rows(s: dict[str, Summary]) -> list[tuple[str, str, str, str, str, st
                      "The direction of the IMU heading change in the gravity frame of the "
                      "mean heading (docs/analysis.md: 0 left, 90 up, 180 right, looking "
                      "downstream); the odometers' phi + roll, tilted by partial slip, is "
-                     f"used only below {FP.imu_direction_min_turn_deg:g} deg of turn. The "
-                     "one bend off is the run's last elbow, cut by the end of the records."
-                     if three.v["direction_wrong"] else
-                     "The direction of the IMU heading change in the gravity frame of the "
-                     "mean heading (docs/analysis.md: 0 left, 90 up, 180 right, looking "
-                     "downstream); the odometers' phi + roll, tilted by partial slip, is "
                      f"used only below {FP.imu_direction_min_turn_deg:g} deg of turn."))
     if r3:
         rows.append(("bend direction", f"{len(r3.runs)} random pipelines, 3 odometers",
@@ -627,7 +621,7 @@ def _issue_rows(s: dict[str, Summary]) -> list[tuple[str, str, str, str, str, st
                      "Against the truth's direction in the same gravity-referenced convention "
                      "(the pipeline-frame direction of the simulator twists against gravity "
                      "after inclined straights and 3D bends: "
-                     ":func:`odoscope.host.fused_bends.gravity_referenced_elbows`)."))
+                     "`odoscope.host.fused_bends.gravity_referenced_elbows`)."))
     for x in rnd.values():
         n = x.name.split(", ")[2]
         rows.append((f"field bends R 20-40 D, {n}", f"{len(x.runs)} random pipelines",
@@ -636,7 +630,7 @@ def _issue_rows(s: dict[str, Summary]) -> list[tuple[str, str, str, str, str, st
                      "Candidates are samples whose median curvature vector stands "
                      f"{FP.noise_factor:g} x above the straights' own noise (~0.01 1/m, so "
                      "~0.06 1/m), not above a fixed 1 1/m; a field bend's 0.1-0.2 1/m is "
-                     "well clear of it, and its IMU turn of 5 deg or more of the "
+                     "well clear of it, and its IMU turn of 5 deg or more passes the "
                      f"{FP.min_turn_deg:g} deg check."))
         rows.append((f"opposite elbows, no spool, {n}", f"{len(x.runs)} random pipelines",
                      *pair(x, lambda y: f"{y.v['opposite_found']} of {y.v['opposite']} "
@@ -660,12 +654,15 @@ def _issue_rows(s: dict[str, Summary]) -> list[tuple[str, str, str, str, str, st
         if x:
             rows.append(("bend position (start, end)", cfg, *pair(x, _position),
                          GOALS["position"],
-                         "The edges are where the median curvature vector crosses the "
-                         "noise-relative threshold, within a few mm without slip "
-                         + (f"({_f(none3.v['start_mean_abs_m'], '.3f')} / "
-                            f"{_f(none3.v['end_mean_abs_m'], '.3f')} m with slip none) "
+                         "The median curvature vector crosses the noise-relative threshold "
+                         "near each edge; the edge is then put on the raw samples: the "
+                         "start just after the last straight sample before the bend, the "
+                         "end on its last bend-like sample, as the wheels bounce from the "
+                         "welds at a fitting's ends on (within a few mm without slip"
+                         + (f": {_f(none3.v['start_mean_abs_m'], '.3f')} / "
+                            f"{_f(none3.v['end_mean_abs_m'], '.3f')} m with slip none"
                             if none3 else "")
-                         + "and moved by the contact losses at the elbows' ends; the "
+                         + "); the "
                          "chainage is the bend-corrected distance (CntS before), whose "
                          "error grows with the distance run and is aligned to no "
                          "reference."))
