@@ -9,7 +9,8 @@ uncertainty, the bends used; and, from the truth, the scale the method aims at: 
 bridged distance over the true distance.
 
 ``python bench/creep_accuracy.py [--out FILE] [--workers 2] [--seeds 1,2,3,4,5]
-[--random-seeds 1..20]`` prints (or writes) the markdown section of docs/creep.md.
+[--random-seeds 1-20]`` prints (or writes) the markdown section of docs/creep.md;
+``--diagnose`` prints the per-bend figures of docs/creep.md instead.
 :func:`measure_run` and :func:`section` are for reuse (the coordinator's accuracy table).
 """
 
@@ -19,6 +20,7 @@ bridged distance over the true distance.
 from __future__ import annotations
 
 import argparse
+import math
 import os
 import platform
 import sys
@@ -45,7 +47,8 @@ from odoscope.sim import golden
 from odoscope.sim.pig import simulate_run
 from odoscope.sim.slip import PAPER, SlipModel
 
-__all__ = ["CREEP_ONLY", "CreepRow", "analyse", "configurations", "measure_run", "section"]
+__all__ = ["CREEP_ONLY", "CreepRow", "analyse", "configurations", "diagnose", "measure_run",
+           "section"]
 
 #: The paper preset's creep alone (no bounces, no features): the case the method models.
 CREEP_ONLY = SlipModel(name="creep", creep=PAPER.creep, creep_spread=PAPER.creep_spread,
@@ -192,6 +195,53 @@ def section(rows: Sequence[CreepRow], names: dict[str, list[RunSpec]] | None = N
     return "\n".join(lines) + "\n"
 
 
+def diagnose(spec: RunSpec) -> dict[str, float]:
+    """Per-bend figures of one run: the built method's per-bend scales (mean, standard
+    deviation, bends used) beside the first idea's, the odometer angle over the IMU
+    turn (the magnitude of the summed curvature vector ``k |ds| (cos, sin)(phi + roll)``
+    of the robust fit over the bend and ``guard`` samples each side, against the same
+    :func:`~odoscope.host.creep_scale.heading_vectors` turn), and the share of clean
+    steps inside the detected bends."""
+    from odoscope.host.creep_scale import clean_steps, heading_vectors
+
+    result, _ = analyse(spec)
+    rb = result.robust
+    if rb is None:
+        raise ValueError("the run has no robust distance")
+    cs = creep_scale(result)
+    used = np.array([b.scale for b in cs.bends if b.status == "used"])
+    rec = result.records
+    u = heading_vectors(rec["imu_yaw"], rec["imu_pitch"])
+    roll = np.radians(rec["imu_roll"].astype(np.float64))
+    ds = np.abs(rb.ds_m)
+    k = np.nan_to_num(rb.k)
+    ph = np.nan_to_num(rb.phi) + roll
+    cv = np.vstack([[0.0, 0.0], np.cumsum(np.column_stack([k * ds * np.cos(ph),
+                                                           k * ds * np.sin(ph)]), axis=0)])
+    clean = clean_steps(result)
+    ratios, inside = [], []
+    g, w = 15, 30
+    bends = result.bends
+    for i, b in enumerate(bends):
+        lo = max(bends[i - 1].last + 1 + g if i else 0, b.first - g - w)
+        hi = min(bends[i + 1].first - g if i + 1 < len(bends) else len(ds), b.last + 1 + g + w)
+        if b.first - g - lo < 3 or hi - (b.last + 1 + g) < 3:
+            continue
+        h0 = u[lo:b.first - g].sum(axis=0)
+        h1 = u[b.last + 1 + g:hi].sum(axis=0)
+        turn = math.acos(float(np.clip(h0 @ h1 / np.linalg.norm(h0) / np.linalg.norm(h1),
+                                       -1.0, 1.0)))
+        m0, m1 = (lo + b.first - g) // 2, (b.last + 1 + g + hi) // 2
+        ratios.append(float(np.linalg.norm(cv[m1] - cv[m0])) / turn)
+        inside.append(clean[b.first:b.last + 1].mean())
+    r = np.array(ratios)
+    return {"bends": len(bends), "scale_mean": float(used.mean()) if used.size else math.nan,
+            "scale_std": float(used.std()) if used.size else math.nan,
+            "used": int(used.size), "angle_ratio_mean": float(r.mean()),
+            "angle_ratio_std": float(r.std()),
+            "clean_in_bends": float(np.mean(inside)) if inside else math.nan}
+
+
 def _one(spec: RunSpec) -> CreepRow:
     return measure_run(spec)
 
@@ -204,6 +254,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--laps", type=int, default=10)
     ap.add_argument("--random-seeds", default="1-20", help="'A-B' or comma-separated; "
                     "'' for none")
+    ap.add_argument("--diagnose", action="store_true",
+                    help="per-bend figures of one run per configuration (the first seed) "
+                    "instead of the table")
     a = ap.parse_args(argv)
     try:
         seeds = [int(x) for x in a.seeds.split(",") if x]
@@ -219,6 +272,18 @@ def main(argv: Sequence[str] | None = None) -> int:
         print("error: --workers and --laps must be positive", file=sys.stderr)
         return 2
     names = configurations(seeds, a.laps, rseeds)
+    if a.diagnose:
+        print("| configuration | bends | used | per-bend scale mean (std) | odometer angle "
+              "/ IMU turn mean (std) | clean steps in bends |")
+        print("| --- | ---: | ---: | ---: | ---: | ---: |")
+        for name, specs in names.items():
+            if specs and not specs[0].circuit.startswith("random"):
+                d = diagnose(specs[0])
+                print(f"| {name}, seed {specs[0].seed} | {d['bends']} | {d['used']} | "
+                      f"{d['scale_mean']:.4f} ({100 * d['scale_std']:.2f} %) | "
+                      f"{d['angle_ratio_mean']:.4f} ({100 * d['angle_ratio_std']:.2f} %) | "
+                      f"{100 * d['clean_in_bends']:.0f} % |", flush=True)
+        return 0
     specs = [s for ss in names.values() for s in ss]
     t0 = time.perf_counter()
     if a.workers == 1:
