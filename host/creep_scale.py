@@ -75,6 +75,8 @@ if TYPE_CHECKING:
     from .analysis import AnalysisResult
 
 __all__ = [
+    "CSV_COLUMNS",
+    "USED",
     "BendScale",
     "CreepScale",
     "clean_steps",
