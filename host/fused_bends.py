@@ -32,17 +32,21 @@ Detection (:func:`detect_fused_bends`):
    (most of a line is straight); candidates are samples with ``|k|`` above
    ``noise_factor`` times it (at least ``min_threshold``): 1/R of a 40 D field bend on
    a 10 in line is 0.1 1/m, the straights' noise about 0.01;
-3. a run of candidates is split where its direction leaves the direction of the part so
-   far by more than ``split_deg`` for ``split_samples`` samples (S-bends, two elbows
-   in opposite directions without a spool, back-to-back elbows rolled out of plane);
-   neighbouring parts closer than ``merge_gap_m`` with directions within ``split_deg``
-   are one bend (a contact loss inside an elbow);
+3. a run of candidates is cut where the direction of the summed median vector over the
+   ``median_window`` samples before a sample and over those after it differ by more
+   than ``split_deg`` (S-bends, two elbows in opposite directions without a spool,
+   back-to-back elbows rolled out of plane; cuts at least ``split_samples`` apart and
+   from the run's ends); neighbouring parts closer than ``merge_gap_m`` with
+   directions within ``split_deg`` are one bend (a contact loss inside an elbow); the
+   outer edges are then put on the raw samples (:func:`_refine_edges`);
 4. the IMU heading (unit tool axis from yaw and pitch) before and after each part: the
    mean of up to ``heading_samples`` valid samples on the straight beside the part
-   (``heading_margin`` samples away from it); where two parts touch, the heading at
-   their common edge from a fit of two straight lines (in the sample number) meeting
-   there, the edge itself moved to where that fit is best when the kink stands out of
-   the heading noise (the odometers' median can lag a direction change under slip);
+   (``heading_margin`` samples away from it; a window centred on the edge where fewer
+   than 3 samples lie between the part and its neighbour); where two parts touch, the
+   heading at their common edge from a fit of two parabolas (in the sample number)
+   meeting there, the edge itself moved to where that fit is best when the kink stands
+   out of the heading noise (the odometers' median can lag a direction change under
+   slip);
    where the records start or end beside a part with fewer than
    ``heading_samples / 4`` samples beyond it, a straight-line fit to the part's own end
    up to the first or last record (a bend cut by the run's end is measured up to there).
@@ -183,7 +187,7 @@ class FusedBendParams:
     heading_samples: int = 40
     heading_margin: int = 3
     junction_samples: int = 8
-    min_turn_deg: float = 2.0
+    min_turn_deg: float = 3.0
     turn_sigma: float = 5.0
     min_turn_ratio: float = 0.5
     imu_direction_min_turn_deg: float = 3.0
@@ -311,9 +315,10 @@ def _junction(u: np.ndarray, valid: np.ndarray, c: int, lo: int, hi: int, fit: i
               search: int) -> tuple[int, np.ndarray | None, float]:
     """Where two touching parts ``[lo, c)`` and ``[c, hi)`` meet: over the samples
     within ``fit`` of ``c`` (inside the parts), the sample ``j`` within ``search`` of
-    ``c`` at which a heading linear in the sample number on either side of ``j`` (with
-    one common value at ``j``) fits best. Returns ``(j, unit heading at j, change of
-    the turn rate at j, radians per sample)``; ``(c, None, 0)`` without at least 3
+    ``c`` at which a heading quadratic in the sample number on either side of ``j``
+    (one common value at ``j``; a parabola follows a bend's arc, a straight line would
+    pull the value at ``j`` towards the chord) fits best. Returns ``(j, unit heading
+    at j, change of the turn rate at j, radians per sample)``; ``(c, None, 0)`` without at least 3
     valid samples on each side."""
     a, b = max(c - fit, lo), min(c + fit, hi)
     idx = np.arange(a, b)
@@ -324,8 +329,8 @@ def _junction(u: np.ndarray, valid: np.ndarray, c: int, lo: int, hi: int, fit: i
         if np.count_nonzero(ok & (idx < j)) < 3 or np.count_nonzero(ok & (idx >= j)) < 3:
             continue
         x = (idx - j).astype(np.float64)
-        g = np.stack([np.ones_like(x), np.where(idx < j, x, 0.0),
-                      np.where(idx >= j, x, 0.0)], axis=1)[ok]
+        xl, xr = np.where(idx < j, x, 0.0), np.where(idx >= j, x, 0.0)
+        g = np.stack([np.ones_like(x), xl, xr, xl * xl, xr * xr], axis=1)[ok]
         sol = np.linalg.lstsq(g, y, rcond=None)[0]
         r = float(np.sum((g @ sol - y) ** 2))
         if r < best[0]:
@@ -522,6 +527,12 @@ def detect_fused_bends(
             h1, n1 = _mean_heading(u, valid, b + p.heading_margin, hi)
         fit = 2 * p.junction_samples
         few = max(p.heading_samples // 4, 1)
+        # squeezed between parts (no straight sample beside it): the heading at the edge
+        # from a window centred on it, as where two parts touch
+        if (h0 is None or n0 < 3) and i > 0:
+            h0, n0 = _mean_heading(u, valid, a - p.junction_samples, a + p.junction_samples)
+        if (h1 is None or n1 < 3) and i + 1 < len(parts):
+            h1, n1 = _mean_heading(u, valid, b - p.junction_samples, b + p.junction_samples)
         # the records start or end beside the part: fit its own end, up to the first or
         # last record (a bend cut by the end of the run is measured up to there)
         if (i == 0 and (h0 is None or n0 < few)
