@@ -36,8 +36,9 @@ Detection (:func:`detect_fused_bends`):
    ``median_window`` samples before a sample and over those after it differ by more
    than ``split_deg`` (S-bends, two elbows in opposite directions without a spool,
    back-to-back elbows rolled out of plane; cuts at least ``split_samples`` apart and
-   from the run's ends); neighbouring parts closer than ``merge_gap_m`` with
-   directions within ``split_deg`` are one bend (a contact loss inside an elbow); the
+   from the run's ends); neighbouring parts closer than ``merge_gap_m`` (not counting
+   samples whose whole median window was slip) with directions within ``split_deg``
+   are one bend (a contact loss inside an elbow); the
    outer edges are then put on the raw samples (:func:`_refine_edges`);
 4. the IMU heading (unit tool axis from yaw and pitch) before and after each part: the
    mean of up to ``heading_samples`` valid samples on the straight beside the part
@@ -472,8 +473,17 @@ def detect_fused_bends(
     gravity = roll_deg is not None and bool(valid.any())
     kp = plausible(k, odometer_radius_m, p.max_kr)
     d = np.radians(phi + roll)
-    xm = np.nan_to_num(running_median(kp * np.cos(d), p.median_window))
+    xm = running_median(kp * np.cos(d), p.median_window)
+    known = np.isfinite(xm)  # False: every sample of the window was slip
+    xm = np.nan_to_num(xm)
     ym = np.nan_to_num(running_median(kp * np.sin(d), p.median_window))
+    # distance between two parts counted over samples that say something (a stretch
+    # where every wheel bounces, inside an elbow, does not separate its two sides)
+    seen = np.concatenate([[0.0], np.cumsum(np.where(known, np.abs(step), 0.0))])
+
+    def gap_m(end: int, start: int) -> float:
+        return float(seen[start] - seen[end]) if start > end else 0.0
+
     kv = np.hypot(xm, ym)
     noise = float(np.median(kv))
     thr = max(p.noise_factor * noise, p.min_threshold)
@@ -490,8 +500,7 @@ def detect_fused_bends(
     for a, b in parts:
         if merged:
             pa, pb = merged[-1]
-            gap = before[a] - s[pb - 1]
-            if (abs(gap) <= p.merge_gap_m
+            if (gap_m(pb, a) <= p.merge_gap_m
                     and _ang_diff(pdir(pa, pb), pdir(a, b)) <= p.split_deg):
                 merged[-1][1] = b
                 continue
@@ -588,7 +597,7 @@ def detect_fused_bends(
         for j in range(len(kept) - 1):
             (a0, b0), i0 = kept[j]
             (a1, b1), i1 = kept[j + 1]
-            if (abs(before[a1] - s[b0 - 1]) <= p.merge_gap_m
+            if (gap_m(b0, a1) <= p.merge_gap_m
                     and min(i0[1], i1[1]) >= p.imu_direction_min_turn_deg
                     and _ang_diff(i0[2], i1[2]) <= p.split_deg):
                 join = j

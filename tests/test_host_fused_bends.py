@@ -152,6 +152,21 @@ def test_bounces_at_the_welds_do_not_move_the_edges():
     assert b.angle_deg == pytest.approx(45.0, abs=2.0)
 
 
+def test_an_elbow_whose_wheels_all_bounce_in_its_middle_stays_one_bend():
+    """40 samples in the middle of a 90 deg elbow where the curvature is rejected: the
+    running median has nothing there for 26 samples (more than ``merge_gap_m``), which
+    does not make two bends of one."""
+    arc = math.radians(90.0) / K_ELBOW
+    tr, edges = trace([(2.0, 0.0, 0.0), (arc, K_ELBOW, 90.0), (2.0, 0.0, 0.0)], seed=23)
+    k = tr["k"].copy()
+    first = round(edges[1] / DS)
+    k[first + 10:first + 50] = 2.0 / R_ODO
+    (b,) = detect_fused_bends(**{**tr, "k": k})
+    assert b.angle_deg == pytest.approx(90.0, abs=2.0)
+    assert b.start_m == pytest.approx(edges[1], abs=0.02)
+    assert b.end_m == pytest.approx(edges[2], abs=0.02)
+
+
 def test_the_edge_of_the_run_gets_its_heading_from_the_bend_itself():
     arc = math.radians(45.0) / K_ELBOW
     tr, _ = trace([(2.0, 0.0, 0.0), (arc, K_ELBOW, 0.0)], seed=9)
