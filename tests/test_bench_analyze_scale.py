@@ -143,9 +143,11 @@ def test_robust_fit_does_not_depend_on_the_block(small, n):
     rng = np.random.default_rng(n)
     m = 600
     theta = 2 * np.pi * np.arange(n) / n
-    k = np.where((np.arange(m) // 60) % 2 == 1, 2.0, 0.0)  # elbows of K r = 0.27
-    d = 0.01 * (1 - k[:, None] * 0.1365 * np.cos(theta[None, :] - 0.7))
-    slip = rng.random((m, n)) < 0.08
+    seg = np.arange(m) // 20
+    k = np.where(seg % 2 == 1, 2.0, 0.0)  # elbows of K r = 0.27, 20 samples long
+    phi = rng.uniform(0, 2 * np.pi, seg[-1] + 1)[seg]
+    d = 0.01 * (1 - k[:, None] * 0.1365 * np.cos(theta[None, :] - phi[:, None]))
+    slip = rng.random((m, n)) < 0.2  # side references are taken at the bend ends
     d = d * np.where(slip, rng.uniform(0.3, 0.95, (m, n)), 1.0)
     whole = fit_samples(d, theta, 80000.0, block=m)
     assert whole.rejected.any() and whole.carried.any()
