@@ -241,6 +241,24 @@ def measure(cfg: Config, workdir: Path = BUILD) -> Measure:
                    samples.stat().st_size / 1e6 if samples else 0.0)
 
 
+def samples_cost(cfg: Config, workdir: Path = BUILD) -> tuple[float, float, float, float]:
+    """Seconds and MB of ``samples.csv`` and of ``samples.npz`` for the analysis of
+    ``cfg`` (analysed in this process without plots, then each table written alone)."""
+    from odoscope.host.analysis import analyze, write_samples_csv, write_samples_npz
+    from odoscope.host.reader import read_image
+
+    path, _ = make_image(cfg, workdir / image_path(cfg).name)
+    result = analyze(read_image(path), plots=False)
+    out = []
+    for write, name in ((write_samples_csv, "samples.csv"), (write_samples_npz, "samples.npz")):
+        target = workdir / f"{path.stem}.{name}"
+        t = time.perf_counter()
+        write(result, target)
+        out += [time.perf_counter() - t, target.stat().st_size / 1e6]
+        target.unlink()
+    return out[0], out[1], out[2], out[3]
+
+
 def _machine() -> str:
     cpu = platform.processor() or platform.machine()
     try:
@@ -275,12 +293,20 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--config", action="append", default=None, metavar="KM:N",
                    help="run length in km and odometers (repeat; default 20:3 and 100:8)")
     p.add_argument("--workdir", type=Path, default=BUILD)
+    p.add_argument("--samples-cost", default=None, metavar="KM:N",
+                   help="instead: time samples.csv against samples.npz for one run")
     a = p.parse_args(argv)
     try:
         configs = [parse_config(c) for c in (a.config or ["20:3", "100:8"])]
+        cost = parse_config(a.samples_cost) if a.samples_cost else None
     except ValueError as e:
         print(f"analyze_scale: error: {e}", file=sys.stderr)
         return 2
+    if cost is not None:
+        csv_s, csv_mb, npz_s, npz_mb = samples_cost(cost, a.workdir)
+        print(f"{cost.name}, {cost.n_records:,} samples: samples.csv {csv_s:.1f} s, "
+              f"{csv_mb:,.0f} MB; samples.npz {npz_s:.1f} s, {npz_mb:,.0f} MB")
+        return 0
     rows = []
     for cfg in configs:
         rows.append(measure(cfg, a.workdir))

@@ -64,6 +64,13 @@ def test_bench_tiny_configuration_runs_the_cli_in_a_child(tmp_path):
     assert bench.make_image(cfg, tmp_path / bench.image_path(cfg).name)[1] is False
 
 
+def test_bench_samples_cost(tmp_path, capsys):
+    assert bench.main(["--samples-cost", "0.02:3", "--workdir", str(tmp_path)]) == 0
+    line = capsys.readouterr().out
+    assert line.startswith("0.02 km, 3 odometers, 2,000 samples: samples.csv ")
+    assert "samples.npz" in line and not list(tmp_path.glob("*.samples.*"))
+
+
 @pytest.mark.parametrize(("text", "message"), [
     ("100", "configuration must be KM:ODOMETERS (e.g. 100:8), not '100'"),
     ("x:8", "configuration must be KM:ODOMETERS (e.g. 100:8), not 'x:8'"),
