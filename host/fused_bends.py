@@ -368,28 +368,33 @@ def _refine_edges(parts: list[tuple[int, int]], kp: np.ndarray, d: np.ndarray, w
         if not norm > 0:
             out.append((a, b))
             continue
+        # only the samples within w of the part are read: the masks of that window
+        # (the same values as over the whole run, at a cost that does not grow with M)
+        off = max(a - w, 0)
+        win = slice(off, min(b + w, m))
         with np.errstate(invalid="ignore"):
-            proj = kp * (np.cos(d) * ux + np.sin(d) * uy) / norm
-            bend = (proj >= 0.5 * k0) & (kp <= 2.0 * k0)
-            straight = kp < 0.5 * k0
+            kw, dw = kp[win], d[win]
+            proj = kw * (np.cos(dw) * ux + np.sin(dw) * uy) / norm
+            bend = (proj >= 0.5 * k0) & (kw <= 2.0 * k0)  # bend[j - off] is sample j's
+            straight = kw < 0.5 * k0
         lo_lim = parts[i - 1][1] if i > 0 else 0
         hi_lim = parts[i + 1][0] if i + 1 < len(parts) else m
         na, nb = a, b
         if not (i > 0 and lo_lim >= a):
             j = a - 1
-            while j >= max(a - w, lo_lim) and not straight[j]:
+            while j >= max(a - w, lo_lim) and not straight[j - off]:
                 na = j
                 j -= 1
             if na == a:  # the median started early: past straight-like samples inside
-                while na < min(a + w // 2, b - 1) and straight[na]:
+                while na < min(a + w // 2, b - 1) and straight[na - off]:
                     na += 1
         if not (i + 1 < len(parts) and hi_lim <= b):
             j = b
-            while j < min(b + w, hi_lim) and bend[j]:
+            while j < min(b + w, hi_lim) and bend[j - off]:
                 nb = j + 1
                 j += 1
             if nb == b:  # back to the last bend-like sample
-                while nb > max(b - w // 2, na + 1) and not bend[nb - 1]:
+                while nb > max(b - w // 2, na + 1) and not bend[nb - 1 - off]:
                     nb -= 1
         out.append((na, nb) if nb > na else (a, b))
     return out
