@@ -34,15 +34,19 @@ from __future__ import annotations
 
 import json
 import math
-from collections.abc import Callable
-from dataclasses import dataclass, field
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
 
+from .alignment import Alignment, Reference, ReferenceList, align, bend_entries, read_references
 from .bends import Bend, BendMatch, BendParams, detect_bends, detector_median, match_bends
+from .centreline import CentrelineReport, analysis_centreline
+from .creep_scale import CreepScale, creep_scale
 from .curvature import curvature
 from .distance import Distances, distances, truth_step_at, unique_records
+from .features import Features, detect_features
 from .format import FormatError, SessionHeader, Status
 from .fused_bends import (
     BendReport,
@@ -203,6 +207,21 @@ class AnalysisResult:
       with fewer than 3 enabled odometers or no sample) and ``robust_errors``, its errors
       against the truth (None without truth); ``files``: paths written (empty without
       ``out_dir``).
+    - ``creep``: the creep scale measured in the bends
+      (:class:`~odoscope.host.creep_scale.CreepScale`, docs/creep.md; None without a
+      robust distance); ``alignment``: the map to the references
+      (:class:`~odoscope.host.alignment.Alignment`, docs/alignment.md; None without
+      references).
+    - ``chainage_m`` (M,): the analysis' distance of record, the best one it has:
+      ``chainage_source`` ``"aligned"`` (the creep-corrected distance mapped onto the
+      references), ``"creep-corrected"`` (the bend-corrected distance divided by the
+      creep scale), ``"bend-corrected"`` (when the creep scale is flagged) or ``"cnts"``
+      (fewer than 3 odometers). The bend list, the feature list and the centreline are
+      placed on it.
+    - ``features``: the feature list (:class:`~odoscope.host.features.Features`,
+      docs/features.md; None without a robust distance); ``centreline``: the 3D
+      centreline (:class:`~odoscope.host.centreline.CentrelineReport`,
+      docs/centreline.md; None without valid IMU data).
     """
 
     header: SessionHeader
@@ -223,6 +242,12 @@ class AnalysisResult:
     robust_errors: RobustDistanceErrors | None = None
     files: list[Path] = field(default_factory=list)
     bend_detector: str = "fused"
+    creep: CreepScale | None = None
+    alignment: Alignment | None = None
+    chainage_m: np.ndarray | None = None
+    chainage_source: str = "cnts"
+    features: Features | None = None
+    centreline: CentrelineReport | None = None
 
     def bend_report(self) -> BendReport:
         """The ILI bend list of ``bends`` (pipe OD from the curvature profile; ``elbow``
@@ -248,6 +273,23 @@ class AnalysisResult:
             out["errors"] = self.robust_errors.to_dict()
         return out
 
+    def _creep_summary(self) -> dict | None:
+        if self.creep is None:
+            return None
+        return {k: v for k, v in self.creep.to_dict().items() if k != "per_bend"}
+
+    def _chainage_summary(self) -> dict | None:
+        c = self.chainage_m
+        if c is None or not len(c):
+            return None
+        out: dict = {"source": self.chainage_source, "total_m": float(c[-1])}
+        t = self.distance.truth_m
+        if t is not None and len(t) and t[-1] > 0:
+            out["error_m"] = float(c[-1] - t[-1])
+            out["error_pct"] = 100.0 * float(c[-1] - t[-1]) / float(t[-1])
+            out["max_abs_error_m"] = float(np.max(np.abs(c - t)))
+        return out
+
     def summary(self) -> dict:
         """The content of ``report.json`` (JSON-ready, NaN as null)."""
         r = self.report
@@ -265,6 +307,9 @@ class AnalysisResult:
             "flags": dict(self.flags),
             "distance": self.distance.to_dict(),
             "robust_distance": self._robust_summary(),
+            "creep_scale": self._creep_summary(),
+            "chainage": self._chainage_summary(),
+            "alignment": self.alignment.to_dict() if self.alignment is not None else None,
             "curvature": {
                 "odometers_used": [int(i) for i in np.flatnonzero(self.curvature.used)],
                 "max_1_m": _nanmax(k),
@@ -286,6 +331,8 @@ class AnalysisResult:
                             for lap in self.laps},
             },
             "match": self.match.to_dict() if self.match is not None else None,
+            "features": self.features.to_dict() if self.features is not None else None,
+            "centreline": self.centreline.to_dict() if self.centreline is not None else None,
             "params": self.params,
             "files": sorted(p.name for p in self.files),
         }
@@ -384,6 +431,8 @@ def analyze(
     samples: str = "auto",
     bend_detector: str = "fused",
     fused_params: FusedBendParams | None = None,
+    references: str | Path | ReferenceList | Sequence[Reference] | None = None,
+    creep: bool = True,
 ) -> AnalysisResult:
     """Analyse a decoded image; write the outputs to ``out_dir`` when given.
 
@@ -412,10 +461,16 @@ def analyze(
         samples: the per-sample table: ``"csv"`` (``samples.csv``), ``"npz"``
             (``samples.npz``, :func:`write_samples_npz`), ``"auto"`` (default: CSV up to
             :data:`SAMPLES_CSV_MAX_ROWS` samples, NPZ above) or ``"none"``.
+        references: reference positions (a CSV path or a parsed list,
+            docs/alignment.md): the creep-corrected distance is aligned to them and the
+            chainage is the aligned one (``alignment.csv``, ``alignment-spans.csv``).
+        creep: divide the bend-corrected distance by the creep scale measured in the
+            bends (docs/creep.md); False keeps the bend-corrected distance.
 
     Raises:
         FormatError: the image has no session header and none is given.
-        ValueError: a parameter out of range.
+        ValueError: a parameter out of range, or references none of which can be used
+            (:class:`~odoscope.host.alignment.ReferenceFileError` for a bad CSV).
     """
     report = progress or (lambda stage, fraction: None)
     hdr = header or image.header
@@ -429,6 +484,8 @@ def analyze(
     if bend_detector not in ("fused", "median"):
         raise ValueError(f"bend_detector must be 'fused' or 'median', not {bend_detector!r}")
     fparams = fused_params or FusedBendParams()
+    if isinstance(references, str | Path):
+        references = read_references(references)
     report("distance", 0.0)
     records, dups = unique_records(image.records)
     dist = distances(hdr, records, truth)
@@ -479,6 +536,13 @@ def analyze(
                 "outer_diameter_m": prof.outer_diameter_m or None}, robust=robust,
         robust_errors=(robust.errors(truth) if robust is not None and truth is not None
                        else None), bend_detector=bend_detector)
+    report("chainage", 0.42)
+    _chainage(result, references, creep)
+    report("features", 0.46)
+    result.features = detect_features(result, result.chainage_m) if robust is not None \
+        else None
+    result.centreline = analysis_centreline(result, truth, distance_m=result.chainage_m,
+                                            distance_source=result.chainage_source)
     if out_dir is not None:
         out = Path(out_dir)
         out.mkdir(parents=True, exist_ok=True)
@@ -492,6 +556,16 @@ def analyze(
             result.files.append(write_samples_csv(result, out / "samples.csv"))
         elif kind == "npz":
             result.files.append(write_samples_npz(result, out / "samples.npz"))
+        if result.creep is not None:
+            result.files.append(result.creep.write_csv(out / "creep_bends.csv"))
+        if result.alignment is not None:
+            result.files.append(result.alignment.write_csv(out / "alignment.csv"))
+            result.files.append(result.alignment.write_spans_csv(out / "alignment-spans.csv"))
+        if result.features is not None:
+            result.files.append(result.features.write_csv(out / "features.csv"))
+            result.files.append(result.features.write_json(out / "features.json"))
+        if result.centreline is not None:
+            result.files.extend(result.centreline.write(out, plot=plots))
         if plots:
             from . import plots as plotting
 
@@ -504,6 +578,40 @@ def analyze(
         path.write_text(json.dumps(result.summary(), indent=2, allow_nan=False) + "\n")
     report("done", 1.0)
     return result
+
+
+def _chainage(result: AnalysisResult, references, creep: bool) -> None:
+    """Set ``result.creep``, ``result.alignment``, ``result.chainage_m`` and
+    ``result.chainage_source``, and move the bend list onto the chainage (module doc of
+    :class:`AnalysisResult`): start = the chainage before the bend's first record, end =
+    that of its last; the radius, angle and direction do not depend on it."""
+    dist, robust = result.distance, result.robust
+    if robust is None:
+        chain, source = np.asarray(dist.cnts_m, dtype=np.float64), "cnts"
+    else:
+        chain, source = np.asarray(robust.distance_m, dtype=np.float64), "bend-corrected"
+        if creep:
+            result.creep = creep_scale(result)
+            if result.creep.method != "none":
+                chain, source = np.asarray(result.creep.distance_m, np.float64), \
+                    "creep-corrected"
+    start = 0.0
+    if references is not None:
+        result.alignment = align(references, time_s=dist.time_s, distance_m=chain,
+                                 sample_index=dist.sample_index,
+                                 entries=bend_entries(result.bends, chain))
+        start = float(result.alignment.apply(np.zeros(1))[0])
+        chain, source = result.alignment.apply(chain), "aligned"
+    result.chainage_m, result.chainage_source = chain, source
+    if result.bend_detector != "fused":  # the running-median detector's stay on CntS
+        return
+    moved = []
+    for b in result.bends:
+        lo = float(chain[b.first - 1]) if b.first > 0 else start
+        hi = float(chain[b.last])
+        lo, hi = min(lo, hi), max(lo, hi)
+        moved.append(replace(b, start_m=lo, end_m=hi, length_m=hi - lo, arc_length_m=hi - lo))
+    result.bends[:] = moved
 
 
 def write_bends_csv(result: AnalysisResult, path: str | Path) -> Path:
@@ -527,6 +635,8 @@ def _sample_spec(result: AnalysisResult) -> list[tuple[str, str, str]]:
              ("pitch_deg", "%.4f", "<f4"), ("yaw_deg", "%.4f", "<f4")]
     if result.robust is not None:
         spec += [("robust_m", "%.6f", "<f8"), ("robust_confidence", "%.3f", "<f8")]
+    if result.chainage_m is not None:
+        spec.append(("chainage_m", "%.6f", "<f8"))
     if d.truth_m is not None:
         spec.append(("truth_m", "%.6f", "<f8"))
     return spec
@@ -572,6 +682,8 @@ class _SampleRows:
                 self.robust_m = float(run[-1])
             cols["robust_m"] = run
             cols["robust_confidence"] = r.robust.confidence[a:b]
+        if r.chainage_m is not None:
+            cols["chainage_m"] = r.chainage_m[a:b]
         if d.truth_m is not None:
             cols["truth_m"] = d.truth_m[a:b]
         self.next = b
@@ -593,7 +705,7 @@ def write_samples_csv(result: AnalysisResult, path: str | Path) -> Path:
     """The per-sample table as CSV (columns from :func:`sample_columns`: record,
     sample_index, position, status, lap, time_s, cnts_m, cntl_<A..>_m, k, k_smooth,
     k_median, phi_deg, direction_deg, strain, roll/pitch/yaw_deg, [robust_m,
-    robust_confidence], [truth_m]); NaN is written as ``nan``. Written :data:`ROWS`
+    robust_confidence], [chainage_m], [truth_m]); NaN is written as ``nan``. Written :data:`ROWS`
     rows at a time (the bytes of ``numpy.savetxt`` of the whole table)."""
     path = Path(path)
     spec = _sample_spec(result)
@@ -648,4 +760,6 @@ def _sample_column(result: AnalysisResult, name: str, m: int) -> np.ndarray:
         return result.robust.distance_m
     if name == "robust_confidence":
         return result.robust.confidence
+    if name == "chainage_m":
+        return result.chainage_m
     return getattr(p, name)

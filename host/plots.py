@@ -113,13 +113,18 @@ def _lap_lines(ax, result: AnalysisResult) -> None:
         ax.axvline(row["start_m"], color="grey", lw=0.5, alpha=0.5)
 
 
-def _shade_bends(ax, bends: list[Bend], lo: float, hi: float, label: bool = True) -> None:
+def _shade_bends(ax, bends: list[Bend], lo: float, hi: float, cnts_m: np.ndarray,
+                 label: bool = True) -> None:
+    """Shade every bend on a CntS axis: from the CntS before its first record to that of
+    its last (the bend list's own positions are on the analysis' chainage)."""
     for b in bends:
-        if b.end_m < lo or b.start_m > hi:
+        a = float(cnts_m[b.first - 1]) if b.first > 0 else 0.0
+        e = float(cnts_m[b.last])
+        if e < lo or a > hi:
             continue
-        ax.axvspan(b.start_m, b.end_m, color="tab:green", alpha=0.15, lw=0)
+        ax.axvspan(a, e, color="tab:green", alpha=0.15, lw=0)
         if label:
-            ax.annotate(f"{b.number}", (0.5 * (b.start_m + b.end_m), 1.0),
+            ax.annotate(f"{b.number}", (0.5 * (a + e), 1.0),
                         xycoords=("data", "axes fraction"), ha="center", va="bottom",
                         fontsize=6, color="tab:green")
 
@@ -156,7 +161,7 @@ def plot_curvature_laps(result: AnalysisResult, path: str | Path, *,
                     w = (xs >= lo) & (xs <= hi)
                     ax.plot(*envelope(xs[w], ks[w]), color="tab:red", lw=1.2,
                             label="ideal (truth)")
-                _shade_bends(ax, result.bends_in_lap(lap), lo, hi)
+                _shade_bends(ax, result.bends_in_lap(lap), lo, hi, result.distance.cnts_m)
                 ax.set_xlim(lo, hi)
             ax.set_ylabel(f"lap {lap}\nK (1/m)")
             ax.grid(alpha=0.3)
@@ -206,9 +211,11 @@ def plot_bends(result: AnalysisResult, path: str | Path) -> Path:
         ax.axhline(thr, color="k", lw=0.6, ls="--", label=f"threshold {thr:g} 1/m")
     if d.n_samples:
         _shade_bends(ax, result.bends, float(d.cnts_m.min()), float(d.cnts_m.max()),
-                     label=len(result.bends) <= 40)
+                     d.cnts_m, label=len(result.bends) <= 40)
     if result.bends:
-        ax.plot([b.centre_m for b in result.bends], [b.mean_curvature for b in result.bends],
+        c = d.cnts_m
+        ax.plot([0.5 * ((float(c[b.first - 1]) if b.first > 0 else 0.0) + float(c[b.last]))
+                 for b in result.bends], [b.mean_curvature for b in result.bends],
                 "v", color="tab:green", ms=5, label="bend: mean K")
     _lap_lines(ax, result)
     return _finish(fig, ax, path, "CntS (m)", "K (1/m)", f"Detected bends: {len(result.bends)}",
@@ -228,6 +235,12 @@ def plot_distance_errors(result: AnalysisResult, path: str | Path) -> Path:
                 label=f"CntL {LETTERS[i]} ({d.errors.cntl_error_pct[i]:+.2f} %)")
     ax.plot(*envelope(d.truth_m, d.errors.cnts_error_m), "k", lw=1.4,
             label=f"CntS ({d.errors.cnts_error_pct:+.2f} %)")
+    chain = result.chainage_m
+    if chain is not None and len(chain) == len(d.truth_m) and len(chain):
+        total = float(d.truth_m[-1])
+        pct = 100.0 * (float(chain[-1]) - total) / total if total > 0 else float("nan")
+        ax.plot(*envelope(d.truth_m, chain - d.truth_m), color="tab:purple", lw=1.4,
+                label=f"chainage, {result.chainage_source} ({pct:+.2f} %)")
     ax.axhline(0.0, color="grey", lw=0.6)
     return _finish(fig, ax, path, "true centreline distance (m)", "measured - true (m)",
                    "Distance errors against the truth", "lower left")

@@ -35,7 +35,9 @@ def test_analyze_writes_every_file(tmp_path, elbows):
     assert names == {"report.json", "bends.csv", "bends.json", "samples.csv",
                      "long_counters.png",
                      "curvature_laps.png", "attitude.png", "bends.png",
-                     "distance_errors.png"}
+                     "distance_errors.png", "creep_bends.csv", "features.csv",
+                     "features.json", "centreline.csv", "centreline.json",
+                     "centreline.png"}
     for p in result.files:
         assert p.parent == tmp_path
         assert p.stat().st_size > 0
@@ -47,7 +49,8 @@ def test_report_json_has_the_expected_keys_and_values(tmp_path, elbows):
     result = analyze(image_of(h, rec), truth, tmp_path)
     rep = json.loads((tmp_path / "report.json").read_text())
     assert set(rep) == {"header", "decode", "flags", "distance", "curvature", "lap_source",
-                        "laps", "bends", "match", "params", "files", "robust_distance"}
+                        "laps", "bends", "match", "params", "files", "robust_distance",
+                        "creep_scale", "chainage", "alignment", "features", "centreline"}
     assert rep["header"]["n_odometers"] == 3
     assert rep["decode"]["records"] == len(rec)
     assert rep["flags"] == {"reverse": 0, "qep_error": 0, "imu_stale": 0, "overflow": 0,
@@ -82,7 +85,7 @@ def test_samples_csv_holds_one_row_per_record(tmp_path, elbows):
                              "cnts_m", "cntl_A_m", "cntl_B_m", "cntl_C_m", "k", "k_smooth",
                              "k_median", "phi_deg", "direction_deg", "strain", "roll_deg",
                              "pitch_deg", "yaw_deg", "robust_m", "robust_confidence",
-                             "truth_m"]
+                             "chainage_m", "truth_m"]
     np.testing.assert_allclose([float(r["cnts_m"]) for r in rows], result.distance.cnts_m)
     np.testing.assert_allclose([float(r["robust_m"]) for r in rows],
                                result.robust.distance_m, atol=1e-6)
