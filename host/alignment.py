@@ -100,6 +100,10 @@ _GAP = 2.0
 _VOTE_REFS = 200
 
 
+#: The distances :func:`analysis_distance` knows.
+DISTANCES = ("chainage", "robust", "cnts")
+
+
 class ReferenceFileError(ValueError):
     """A reference CSV that cannot be read: ``source:line: what is wrong`` (one line)."""
 
@@ -1060,10 +1064,14 @@ def align_analysis(result: AnalysisResult, references: Sequence[Reference] | Ref
 
 def analysis_distance(result: AnalysisResult, distance: str = "robust") -> np.ndarray:
     """The per-record distance of ``result`` that :func:`align_analysis` aligns:
-    ``"robust"`` (CntS without a robust distance) or ``"cnts"``. Raises ValueError
-    for another name."""
-    if distance not in ("robust", "cnts"):
-        raise ValueError(f"distance must be 'robust' or 'cnts', not {distance!r}")
-    if distance == "robust" and result.robust is not None:
+    ``"robust"`` (CntS without a robust distance), ``"cnts"`` or ``"chainage"`` (the
+    analysis' distance of record, ``result.chainage_m``: creep-corrected where the creep
+    scale was measured; the robust distance when the analysis has none). Raises
+    ValueError for another name."""
+    if distance not in DISTANCES:
+        raise ValueError(f"distance must be 'robust', 'cnts' or 'chainage', not {distance!r}")
+    if distance == "chainage" and getattr(result, "chainage_m", None) is not None:
+        return np.asarray(result.chainage_m, dtype=np.float64)
+    if distance in ("robust", "chainage") and result.robust is not None:
         return np.asarray(result.robust.distance_m, dtype=np.float64)
     return np.asarray(result.distance.cnts_m, dtype=np.float64)

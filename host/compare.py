@@ -33,6 +33,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from .alignment import (
+    DISTANCES,
     Alignment,
     AlignParams,
     Reference,
@@ -238,9 +239,11 @@ def compare_bends(bends_a: Sequence[Bend], bends_b: Sequence[Bend], *,
 
 
 def compare(result_a: AnalysisResult, result_b: AnalysisResult, *,
-            distance: str = "robust", params: AlignParams | None = None) -> Comparison:
-    """Compare two analyses' bend lists on ``distance`` (``"robust"``: the bend-corrected
-    distance, CntS where an analysis has none; ``"cnts"``), see :func:`compare_bends`."""
+            distance: str = "chainage", params: AlignParams | None = None) -> Comparison:
+    """Compare two analyses' bend lists on ``distance`` (``"chainage"``: each analysis'
+    distance of record, creep-corrected where it could be; ``"robust"``: the
+    bend-corrected distance, CntS where an analysis has none; ``"cnts"``), see
+    :func:`compare_bends`."""
     da = analysis_distance(result_a, distance)
     db = analysis_distance(result_b, distance)
     return compare_bends(result_a.bends, result_b.bends, distance_a=da, distance_b=db,
@@ -261,8 +264,8 @@ def _analyse(path: Path):
 
 
 def compare_command(a: str | Path, b: str | Path, out_dir: str | Path | None = None, *,
-                    distance: str = "robust") -> tuple[int, str]:
-    """``odoscope compare A B [-o DIR] [--distance robust|cnts]``: decode and analyse
+                    distance: str = "chainage") -> tuple[int, str]:
+    """``odoscope compare A B [-o DIR] [--distance chainage|robust|cnts]``: decode and analyse
     both images (no truth), compare their bend lists, write ``compare.csv`` and
     ``compare.json`` to ``out_dir`` (created) when given.
 
@@ -273,8 +276,8 @@ def compare_command(a: str | Path, b: str | Path, out_dir: str | Path | None = N
     from .format import FormatError
 
     try:
-        if distance not in ("robust", "cnts"):
-            raise ValueError(f"--distance must be robust or cnts, not {distance!r}")
+        if distance not in DISTANCES:
+            raise ValueError(f"--distance must be chainage, robust or cnts, not {distance!r}")
         pa, pb = Path(a), Path(b)
         for p in (pa, pb):
             if not p.is_file():
@@ -301,14 +304,15 @@ def add_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
     parser.add_argument("b", type=Path, help="image of run B")
     parser.add_argument("-o", "--output", type=Path, default=None,
                         help="folder for compare.csv and compare.json (default: none)")
-    parser.add_argument("--distance", choices=("robust", "cnts"), default="robust",
-                        help="distance the bends are placed on: robust (bend-corrected, "
-                             "default) or cnts")
+    parser.add_argument("--distance", choices=DISTANCES, default="chainage",
+                        help="distance the bends are placed on: chainage (each analysis' "
+                             "distance of record, creep-corrected; default), robust "
+                             "(bend-corrected) or cnts")
     return parser
 
 
 def _main(argv: Sequence[str] | None = None) -> int:
-    """``python -m odoscope.host.compare A B [-o DIR] [--distance robust|cnts]``."""
+    """``python -m odoscope.host.compare A B [-o DIR] [--distance chainage|robust|cnts]``."""
     a = add_arguments(argparse.ArgumentParser(
         prog="odoscope compare",
         description="compare the bend lists of two runs of one line")).parse_args(argv)

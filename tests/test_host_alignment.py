@@ -527,17 +527,21 @@ def test_a_simulated_lap_is_exact_at_its_markers(paper_lap, distance):
 
 def test_bend_entries_follow_the_distance(paper_lap):
     result, _ = paper_lap
-    d = analysis_distance(result, "robust")
-    entries = bend_entries(result.bends, d)
-    for b, e in zip(result.bends, entries, strict=True):
-        assert e.start_m == (d[b.first - 1] if b.first else 0.0) and e.end_m == d[b.last]
-        assert e.angle_deg == pytest.approx(b.imu_turn_deg)
+    for name in ("robust", "cnts"):
+        d = analysis_distance(result, name)
+        entries = bend_entries(result.bends, d)
+        for b, e in zip(result.bends, entries, strict=True):
+            assert e.start_m == (d[b.first - 1] if b.first else 0.0) and e.end_m == d[b.last]
+            assert e.angle_deg == pytest.approx(b.imu_turn_deg)
+    # the bend list is placed on the analysis' chainage
+    np.testing.assert_array_equal(analysis_distance(result, "chainage"), result.chainage_m)
     cnts = bend_entries(result.bends, angle="odometer")
     assert [(e.start_m, e.end_m, e.angle_deg) for e in cnts] == \
         [(b.start_m, b.end_m, b.angle_deg) for b in result.bends]
     with pytest.raises(ValueError, match=r"^angle must be 'imu' or 'odometer', not 'x'$"):
         bend_entries(result.bends, angle="x")
-    with pytest.raises(ValueError, match=r"^distance must be 'robust' or 'cnts', not 'x'$"):
+    with pytest.raises(ValueError,
+                       match=r"^distance must be 'robust', 'cnts' or 'chainage', not 'x'$"):
         analysis_distance(result, "x")
 
 

@@ -152,8 +152,8 @@ def test_the_command(tmp_path, capsys):
     code, text = compare_command(tmp_path / "none.img", paths[1])
     assert (code, text) == (2, f"odoscope: error: {tmp_path / 'none.img'}: no such image")
     code, text = compare_command(paths[0], paths[1], distance="cntl")
-    assert (code, text) == (2, "odoscope: error: --distance must be robust or cnts, not "
-                               "'cntl'")
+    assert (code, text) == (2, "odoscope: error: --distance must be chainage, robust or cnts, "
+                               "not 'cntl'")
     # the command line: the same handler behind argparse
     assert _main([str(paths[0]), str(paths[1]), "--distance", "cnts"]) == 0
     assert "(cnts distance)" in capsys.readouterr().out
