@@ -270,10 +270,20 @@ def _load_truth(image_path: Path, truth: Path | None, use_truth: bool) -> Truth 
 
 
 def analyze(image_path: Path, truth_path: Path | None, out_dir: Path, use_truth: bool = True,
-            progress: bool = True, session: int | None = None, layout: str | None = None):
+            progress: bool = True, session: int | None = None, layout: str | None = None,
+            *, references: Path | None = None, samples: str = "auto",
+            bend_detector: str = "fused", creep: bool = True):
     """Decode one session of an image (``session`` an id, default as
     :func:`odoscope.host.reader.select_session` chooses) and analyse it, writing the
-    outputs to ``out_dir``."""
+    outputs to ``out_dir``; ``references``, ``samples``, ``bend_detector`` and ``creep``
+    as :func:`odoscope.host.analysis.analyze` takes them."""
+    refs = None
+    if references is not None:
+        from .alignment import read_references
+
+        if not references.is_file():
+            raise UserError(f"{references}: no such reference file")
+        refs = read_references(references)
     update, close = _progress_bar(progress)
     try:
         update("decoding", 0.0)
@@ -289,7 +299,8 @@ def analyze(image_path: Path, truth_path: Path | None, out_dir: Path, use_truth:
         truth = _load_truth(image_path, truth_path, use_truth)
         from .analysis import analyze as run_analysis
 
-        result = run_analysis(image, truth, out_dir, progress=update)
+        result = run_analysis(image, truth, out_dir, progress=update, references=refs,
+                              samples=samples, bend_detector=bend_detector, creep=creep)
     finally:
         close()
     return image, truth, result
@@ -321,6 +332,11 @@ def demo_table(result, truth: Truth | None) -> str:
     if result.robust is not None:  # docs/analysis.md, "Bend-corrected, slip-robust distance"
         v = result.robust.total_m
         lines.append(f"{'bend-corrected':<16}{v:10.2f}{err(v)}{'':>10}")
+    chain = result.chainage_m
+    if chain is not None and len(chain) and result.chainage_source in ("creep-corrected",
+                                                                      "aligned"):
+        v = float(chain[-1])  # docs/creep.md, docs/alignment.md
+        lines.append(f"{result.chainage_source:<16}{v:10.2f}{err(v)}{'':>10}")
     if true_m:
         lines.append(f"{'truth':<16}{true_m:10.2f}")
     lines += ["", "Bends found per lap (expected: every elbow of the circuit)", ""]
@@ -531,7 +547,24 @@ def _parser() -> argparse.ArgumentParser:
     a.add_argument("-o", "--output", type=Path, default=None,
                    help="output folder (default: <image>.analysis)")
     a.add_argument("--no-progress", action="store_true")
+    a.add_argument("--references", type=Path, default=None, metavar="CSV",
+                   help="reference positions (markers, welds, as-built bends; "
+                        "docs/alignment.md): align the distance to them")
+    a.add_argument("--samples", choices=("auto", "csv", "npz", "none"), default="auto",
+                   help="per-sample table: samples.csv up to 1,048,575 samples, samples.npz "
+                        "above (auto), or csv / npz / none")
+    a.add_argument("--bend-detector", choices=("fused", "median"), default="fused",
+                   help="fused (IMU and odometers, default) or median (the odometers' "
+                        "running median alone, for comparison; docs/analysis.md)")
+    a.add_argument("--no-creep", action="store_true",
+                   help="keep the bend-corrected distance: do not divide it by the creep "
+                        "scale measured in the bends (docs/creep.md)")
     _image_options(a)
+
+    from .compare import add_arguments as compare_arguments
+
+    compare_arguments(sub.add_parser("compare", help="compare the bend lists of two runs "
+                                     "of one line (docs/alignment.md)"))
 
     i = sub.add_parser("info", help="show what an image holds")
     i.add_argument("image", type=Path)
@@ -610,11 +643,20 @@ def _run(args: argparse.Namespace) -> int:
     elif args.command == "analyze":
         out = args.output or args.image.with_name(args.image.stem + ".analysis")
         image, truth, result = analyze(args.image, args.truth, out, not args.no_truth,
-                                       not args.no_progress, args.session, args.layout)
+                                       not args.no_progress, args.session, args.layout,
+                                       references=args.references, samples=args.samples,
+                                       bend_detector=args.bend_detector,
+                                       creep=not args.no_creep)
         print(image.report.summary())
         print(f"session 0x{image.report.session_id:08X} ({image.report.selection})")
         print(demo_table(result, truth))
         print(f"\nwrote {out}/: " + ", ".join(sorted(p.name for p in result.files)))
+    elif args.command == "compare":
+        from .compare import compare_command
+
+        code, text = compare_command(args.a, args.b, args.output, distance=args.distance)
+        print(text, file=sys.stderr if code == 2 else sys.stdout)
+        return code
     elif args.command == "demo":
         out: Path = args.output
         img = out / f"paper-{args.laps}-laps.img"

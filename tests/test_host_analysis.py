@@ -294,3 +294,75 @@ def test_paper_circuit_finds_every_elbow_and_nothing_on_the_straights():
     turns = np.array([r.bends[i].imu_turn_deg for i, _ in r.match.pairs])
     assert np.all(np.abs(turns - 45.0) < 5.0)
     assert np.nanmax(r.curvature.k) == pytest.approx(2 / R_ODO, rel=1e-3)  # slip peaks
+
+
+# ---------------------------------------------------------------- the chainage of record
+
+
+@pytest.fixture(scope="module")
+def paper_run(tmp_path_factory):
+    """Two laps of the test circuit with the paper's slip, recorded and decoded: 16
+    elbows, enough for the creep scale."""
+    from odoscope.host.image import write_image
+    from odoscope.host.reader import read_image
+    from odoscope.sim import golden
+    from odoscope.sim.pig import simulate_run
+
+    run = simulate_run("paper-test-circuit", laps=2, n_odometers=3, slip="paper", seed=3)
+    path = tmp_path_factory.mktemp("paper") / "run.img"
+    write_image(path, run.header, golden.run(run.header, run.counts, run.imu))
+    return read_image(path), run.truth
+
+
+def test_the_chainage_is_creep_corrected_and_carries_the_bend_list(paper_run, tmp_path):
+    image, truth = paper_run
+    result = analyze(image, truth, tmp_path, plots=False)
+    assert result.creep is not None and result.creep.method != "none"
+    assert result.chainage_source == "creep-corrected"
+    np.testing.assert_array_equal(result.chainage_m, result.creep.distance_m)
+    # every bend sits on the chainage, by its records
+    for b in result.bends:
+        before = result.chainage_m[b.first - 1] if b.first else 0.0
+        assert (b.start_m, b.end_m) == (before, result.chainage_m[b.last])
+    # the feature list and the centreline are placed on it too
+    assert result.centreline.source == "creep-corrected"
+    assert result.features.rows
+    for f in result.features.rows:
+        assert f.position_m == (result.chainage_m[f.first - 1] if f.first else 0.0)
+    # the creep scale takes out the creep common to all wheels that the bend-corrected
+    # distance keeps (docs/creep.md): closer to the truth at the end of the run
+    rep = json.loads((tmp_path / "report.json").read_text())
+    assert rep["chainage"]["source"] == "creep-corrected"
+    assert abs(rep["chainage"]["error_pct"]) < abs(rep["robust_distance"]["errors"]["error_pct"])
+    with open(tmp_path / "samples.csv") as f:
+        rows = list(csv.DictReader(f))
+    np.testing.assert_allclose([float(r["chainage_m"]) for r in rows], result.chainage_m,
+                               atol=1e-6)
+    plain = analyze(image, truth, creep=False, plots=False)
+    assert plain.creep is None and plain.chainage_source == "bend-corrected"
+    np.testing.assert_array_equal(plain.chainage_m, plain.robust.distance_m)
+
+
+def test_references_align_the_chainage(paper_run, tmp_path):
+    from odoscope.host.alignment import parse_references
+
+    image, truth = paper_run
+    total = truth.total_distance_m
+    marks = np.arange(5.0, total - 1.0, 10.0)
+    times = np.interp(marks, truth.distance_m, truth.time_s)
+    text = "kind,chainage_m,time_s\n" + "".join(
+        f"marker,{m:.4f},{t:.4f}\n" for m, t in zip(marks, times, strict=True))
+    (tmp_path / "refs.csv").write_text(text)
+    result = analyze(image, truth, tmp_path / "out", plots=False,
+                     references=tmp_path / "refs.csv")
+    assert result.chainage_source == "aligned"
+    assert {"alignment.csv", "alignment-spans.csv"} <= {p.name for p in result.files}
+    # at the markers the chainage is the reference's to the timing of one record
+    d = result.distance
+    at = np.interp(times, d.time_s, result.chainage_m)
+    assert np.max(np.abs(at - marks)) < 0.05
+    unaligned = analyze(image, truth, plots=False)
+    assert np.max(np.abs(np.interp(times, d.time_s, unaligned.chainage_m) - marks)) > 0.05
+    # a parsed list does the same
+    same = analyze(image, truth, plots=False, references=parse_references(text))
+    np.testing.assert_array_equal(same.chainage_m, result.chainage_m)

@@ -493,3 +493,68 @@ def test_device_entry_point_draws_the_bar_on_a_terminal(logger, tmp_path):
     assert re.fullmatch(r"\d\d:\d\d", shown[-1]["left"]), shown[-1]
     assert set(shown[-1]["bar"]) in ({"#"}, {"\u2588"})  # full: ASCII or Unicode blocks
     assert img.read_bytes() == model.flash.tobytes(whole_chip=True)[: 64 * fmt.PAGE_SIZE]
+
+
+# ----------------------------------------------------- references, compare (docs/alignment.md)
+
+
+@pytest.fixture(scope="module")
+def two_runs(tmp_path_factory):
+    """Two simulated runs of one short random line (different seeds), as images."""
+    from odoscope.sim import golden
+    from odoscope.sim.pig import simulate_run
+
+    folder = tmp_path_factory.mktemp("runs")
+    paths = []
+    for seed in (1, 2):
+        run = simulate_run("random:4:60", n_odometers=3, slip="paper", seed=seed)
+        path = folder / f"run{seed}.img"
+        write_image(path, run.header, golden.run(run.header, run.counts, run.imu))
+        run.truth.save(folder / f"run{seed}.truth.npz")
+        paths.append(path)
+    return paths
+
+
+def test_analyze_with_references_and_their_mistakes(two_runs, tmp_path, capsys):
+    from odoscope.host.truth import Truth, truth_path_for
+
+    path = two_runs[0]
+    truth = Truth.load(truth_path_for(path))
+    refs = tmp_path / "refs.csv"
+    marks = (10.0, 30.0, 50.0)
+    times = np.interp(marks, truth.distance_m, truth.time_s)
+    refs.write_text("kind,chainage_m,time_s\n"
+                    + "".join(f"marker,{m},{t:.4f}\n" for m, t in zip(marks, times,
+                                                                       strict=True)))
+    out = tmp_path / "out"
+    assert main(["analyze", str(path), "-o", str(out), "--references", str(refs),
+                 "--no-progress", "--samples", "npz"]) == 0
+    text = capsys.readouterr().out
+    assert re.search(r"^aligned\s+\d+\.\d\d\s+-?\d+\.\d\d\s*$", text, re.M)
+    rep = json.loads((out / "report.json").read_text())
+    assert rep["chainage"]["source"] == "aligned"
+    assert rep["alignment"]["anchors"] == 3
+    assert (out / "samples.npz").is_file() and not (out / "samples.csv").exists()
+    # a user's mistakes: one line each, exit 2
+    refs.write_text("kind,chainage_m,time_s\nmarker,10,1\nmarker,ten,2\n")
+    assert main(["analyze", str(path), "-o", str(out), "--references", str(refs),
+                 "--no-progress"]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith(f"odoscope: error: {refs}:3: ") and err.count("\n") == 1
+    assert main(["analyze", str(path), "--references", str(tmp_path / "none.csv"),
+                 "--no-progress"]) == 2
+    assert capsys.readouterr().err == \
+        f"odoscope: error: {tmp_path / 'none.csv'}: no such reference file\n"
+
+
+def test_compare_two_runs_of_one_line(two_runs, tmp_path, capsys):
+    out = tmp_path / "cmp"
+    assert main(["compare", str(two_runs[0]), str(two_runs[1]), "-o", str(out)]) == 0
+    text = capsys.readouterr().out
+    assert "(chainage distance)" in text
+    assert (out / "compare.csv").is_file() and (out / "compare.json").is_file()
+    cmp = json.loads((out / "compare.json").read_text())
+    assert cmp["pairs"]
+    assert main(["compare", str(two_runs[0]), str(tmp_path / "none.img")]) == 2
+    assert capsys.readouterr().err == \
+        f"odoscope: error: {tmp_path / 'none.img'}: no such image\n"
