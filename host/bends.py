@@ -39,6 +39,7 @@ direction points away from the slipping wheel, are left out).
 
 from __future__ import annotations
 
+import functools
 import warnings
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass, field
@@ -185,7 +186,13 @@ class Bend:
 def running_median(x: np.ndarray, window: int) -> np.ndarray:
     """Centred running median of ``x`` over ``window`` (odd) samples; near the ends the
     window shrinks to the samples that exist. NaNs are ignored (a window of only NaNs
-    gives NaN). Memory is bounded: the input is processed in chunks."""
+    gives NaN). Memory is bounded: the input is processed in chunks.
+
+    The value is the one :func:`numpy.median` (:func:`numpy.nanmedian` for a window
+    holding a NaN) gives for the window, except that a median of zeros may carry either
+    sign (``-0.0 == 0.0``). Windows of up to :data:`_NETWORK_MAX` samples without a NaN
+    take a selection network of element-wise minima and maxima (the median is one of
+    the window's values, picked exactly), the others numpy's median."""
     x = np.asarray(x, dtype=np.float64)
     if window < 1 or window % 2 == 0:
         raise ValueError(f"window must be odd and positive, not {window}")
@@ -194,16 +201,76 @@ def running_median(x: np.ndarray, window: int) -> np.ndarray:
     h = window // 2
     padded = np.concatenate([np.full(h, np.nan), x, np.full(h, np.nan)])
     out = np.empty_like(x)
-    for a in range(0, len(x), _CHUNK):
-        b = min(a + _CHUNK, len(x))
-        view = np.lib.stride_tricks.sliding_window_view(padded[a : b + 2 * h], window)
-        has_nan = np.isnan(view).any(axis=1)
-        out[a:b] = np.median(view, axis=1)  # fast path; NaN where a window holds a NaN
+    # NaNs in each window, from a running count (no (M, window) mask)
+    nans = np.concatenate([[0], np.cumsum(np.isnan(padded), dtype=np.int64)])
+    nans = nans[window:] - nans[:-window]
+    network = window <= _NETWORK_MAX
+    chunk = _NETWORK_CHUNK if network else _CHUNK
+    for a in range(0, len(x), chunk):
+        b = min(a + chunk, len(x))
+        has_nan = nans[a:b] > 0
+        if network:
+            out[a:b] = _network_median(padded, a, b, window)
+        else:
+            view = np.lib.stride_tricks.sliding_window_view(padded[a : b + 2 * h], window)
+            out[a:b] = np.median(view, axis=1)  # NaN where a window holds a NaN
         if has_nan.any():
+            rows = np.flatnonzero(has_nan) + a
+            view = np.lib.stride_tricks.sliding_window_view(padded, window)
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore", RuntimeWarning)
-                out[a:b][has_nan] = np.nanmedian(view[has_nan], axis=1)
+                out[rows] = np.nanmedian(view[rows], axis=1)
     return out
+
+
+#: Largest window the running median takes through a selection network (84 minima and
+#: maxima of whole chunks for 15 samples; a window of 51 would need 620).
+_NETWORK_MAX = 31
+#: Rows of a chunk of the network median (its wires stay in the processor's cache).
+_NETWORK_CHUNK = 1 << 14
+
+
+@functools.cache
+def _median_network(n: int) -> tuple[tuple[int, int, bool, bool], ...]:
+    """Comparators ``(i, j, low, high)`` (i < j) of Batcher's odd-even merge sorting
+    network on ``n`` wires (built for the next power of two; comparators reaching a wire
+    ``>= n``, which would hold +inf, dropped), keeping only those wire ``n // 2`` depends
+    on; ``low`` / ``high``: the minimum (to wire i) / the maximum (to wire j) is used."""
+    p = 1
+    while p < n:
+        p *= 2
+    comps = []
+    t = 1
+    while t < p:
+        k = t
+        while k >= 1:
+            for j in range(k % t, p - k, 2 * k):
+                for i in range(min(k, p - j - k)):
+                    if (i + j) // (2 * t) == (i + j + k) // (2 * t):
+                        comps.append((i + j, i + j + k))
+            k //= 2
+        t *= 2
+    need = {n // 2}
+    kept = []
+    for i, j in reversed([c for c in comps if c[1] < n]):
+        low, high = i in need, j in need
+        if low or high:
+            kept.append((i, j, low, high))
+            need |= {i, j}
+    return tuple(reversed(kept))
+
+
+def _network_median(padded: np.ndarray, a: int, b: int, window: int) -> np.ndarray:
+    """Median of the windows ``padded[r : r + window]`` for r in ``a:b`` by
+    :func:`_median_network` (meaningless where a window holds a NaN)."""
+    wires: list[np.ndarray] = [padded[a + i : b + i] for i in range(window)]
+    for i, j, low, high in _median_network(window):
+        u, v = wires[i], wires[j]
+        if low:
+            wires[i] = np.minimum(u, v)
+        if high:
+            wires[j] = np.maximum(u, v)
+    return wires[window // 2]
 
 
 def plausible(k: np.ndarray, odometer_radius_m: float | None, max_kr: float | None

@@ -3,10 +3,13 @@
 # Ref: paper sec. 3, Figs. 24-25 (elbows ~0.3 m of K 2.62 1/m, slip spikes of 14.65 1/m),
 #      Table 4 (45 deg elbows, R 0.381 m).
 
+import warnings
+
 import numpy as np
 import pytest
 from test_host_distance import ELBOW_45, K_ELBOW, R_ODO, synthetic_run
 
+from odoscope.host import bends as bends_module
 from odoscope.host.analysis import curvature_profile
 from odoscope.host.bends import (
     Bend,
@@ -171,6 +174,43 @@ def test_running_median_removes_short_bursts_and_keeps_edges():
 def test_running_median_rejects_an_even_window():
     with pytest.raises(ValueError, match="window must be odd and positive, not 4"):
         running_median(np.zeros(3), 4)
+
+
+def _nanmedian_windows(x: np.ndarray, window: int) -> np.ndarray:
+    """Reference: numpy.nanmedian of every centred window, the ends padded with NaN."""
+    h = window // 2
+    padded = np.concatenate([np.full(h, np.nan), x, np.full(h, np.nan)])
+    view = np.lib.stride_tricks.sliding_window_view(padded, window)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        return np.nanmedian(view, axis=1)
+
+
+@pytest.mark.parametrize("window", [1, 3, 5, 15, 31, 33, 51])
+def test_running_median_is_numpys_median_of_every_window(window):
+    # ties, zeros of both signs, infinities, NaNs alone and in runs, lengths across the
+    # network's chunk
+    rng = np.random.default_rng(window)
+    for m in (1, 2, window, 1000, bends_module._NETWORK_CHUNK + 2 * window + 3):
+        x = np.round(rng.normal(0.0, 2.0, m), 1)
+        x[rng.random(m) < 0.1] = -0.0
+        x[rng.random(m) < 0.01] = np.inf
+        x[rng.random(m) < 0.01] = -np.inf
+        x[rng.random(m) < 0.03] = np.nan
+        if m > 100:
+            x[40:40 + 2 * window] = np.nan
+        got = running_median(x, window)
+        assert np.array_equal(got, _nanmedian_windows(x, window), equal_nan=True), m
+
+
+@pytest.mark.parametrize("n", [3, 5, 7, 9, 11, 13, 15])
+def test_median_network_picks_the_middle_of_every_zero_one_input(n):
+    # 0/1 principle: a comparator network that selects the median of every 0/1 input
+    # selects it for every input
+    bits = (np.arange(1 << n)[:, None] >> np.arange(n)[None, :]) & 1
+    padded = np.concatenate(bits.astype(np.float64))  # rows laid end to end
+    got = bends_module._network_median(padded, 0, len(padded) - n + 1, n)[::n]
+    assert np.array_equal(got, np.median(bits, axis=1))
 
 
 def test_bend_params_reject_bad_values():
