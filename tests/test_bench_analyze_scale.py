@@ -234,6 +234,8 @@ def _old_sample_table(result) -> tuple[list[str], np.ndarray, list[str]]:
     if result.robust is not None:
         cols += [("robust_m", result.robust.distance_m, "%.6f"),
                  ("robust_confidence", result.robust.confidence, "%.3f")]
+    if result.chainage_m is not None:
+        cols.append(("chainage_m", result.chainage_m, "%.6f"))
     if d.truth_m is not None:
         cols.append(("truth_m", d.truth_m, "%.6f"))
     table = np.column_stack([np.asarray(c[1], dtype=np.float64) for c in cols])
@@ -271,8 +273,9 @@ def test_samples_npz_holds_the_table_columns(small, tmp_path):
 def test_samples_format_choice(small, tmp_path, monkeypatch):
     image = small[2]
     r = analyze(image, out_dir=tmp_path / "a", plots=False)
-    assert {p.name for p in r.files} == {"bends.csv", "bends.json", "samples.csv",
-                                         "report.json"}
+    names = {p.name for p in r.files}
+    assert {"bends.csv", "bends.json", "samples.csv", "report.json"} <= names
+    assert not any(n.startswith("samples") and n != "samples.csv" for n in names)
     monkeypatch.setattr(analysis, "SAMPLES_CSV_MAX_ROWS", image.records.size - 1)
     r = analyze(image, out_dir=tmp_path / "b", plots=False)
     assert "samples.npz" in {p.name for p in r.files}
