@@ -79,6 +79,7 @@ docs: $(STAMP)
 bench: $(STAMP) simulators
 	$(PY) bench/capacity.py
 	$(PY) bench/host_decode.py
+	$(PY) bench/analyze_scale.py
 	$(PY) bench/gateware_cost.py
 	$(PY) bench/count_rate.py
 	$(PY) bench/cocotb_throughput.py
