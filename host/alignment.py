@@ -91,7 +91,9 @@ __all__ = [
 KINDS = ("marker", "weld", "bend", "valve", "flange", "tee", "launch", "receive", "other")
 #: Columns a reference CSV may have (``kind`` and ``chainage_m`` are required).
 COLUMNS = ("kind", "chainage_m", "end_chainage_m", "time_s", "sample", "angle_deg",
-           "direction_deg", "name")
+           "direction_deg", "name", "x_m", "y_m", "z_m")
+#: The surveyed-position columns: all three or none in a row.
+_XYZ = ("x_m", "y_m", "z_m")
 _REQUIRED = ("kind", "chainage_m")
 _NUMBER = re.compile(r"[+-]?(?:\d+(?:\.\d*)?|\.\d+)(?:[eE][+-]?\d+)?")
 _INTEGER = re.compile(r"\+?\d+")
@@ -120,7 +122,10 @@ class Reference:
     record at the reference; ``angle_deg`` (0, 180] and ``direction_deg`` [0, 360)
     (bends only; direction of the centre of curvature in the pipeline frame, the bend
     list's convention); ``name``: free text; ``line``: line number in the CSV (0 when
-    built in code)."""
+    built in code); ``xyz_m``: the surveyed position (x east, y north, z up, metres from
+    the launch point, the centreline's origin: docs/centreline.md), or None; a matched
+    reference with one holds the centreline there (:meth:`Alignment.centreline_anchors`).
+    """
 
     kind: str
     chainage_m: float
@@ -131,6 +136,7 @@ class Reference:
     direction_deg: float | None = None
     name: str = ""
     line: int = 0
+    xyz_m: tuple[float, float, float] | None = None
 
     @property
     def position_m(self) -> float:
@@ -144,7 +150,8 @@ class Reference:
         return {"kind": self.kind, "chainage_m": self.chainage_m,
                 "end_chainage_m": self.end_chainage_m, "time_s": self.time_s,
                 "sample": self.sample, "angle_deg": self.angle_deg,
-                "direction_deg": self.direction_deg, "name": self.name, "line": self.line}
+                "direction_deg": self.direction_deg, "name": self.name, "line": self.line,
+                "xyz_m": list(self.xyz_m) if self.xyz_m is not None else None}
 
 
 @dataclass(frozen=True)
@@ -208,9 +215,14 @@ def _row(cells: list[str], cols: list[str], where: str, line: int) -> Reference:
     if direction is not None and not 0 <= direction < 360:
         raise ReferenceFileError(f"{where}: direction_deg must be in [0, 360), not "
                                  f"{direction:g}")
+    xyz = [_cell_number(v.get(c, ""), c, where) for c in _XYZ]
+    if any(x is None for x in xyz) and not all(x is None for x in xyz):
+        raise ReferenceFileError(f"{where}: x_m, y_m and z_m go together (a surveyed "
+                                 "position), not one without the others")
     return Reference(kind=kind, chainage_m=chain, end_chainage_m=end, time_s=t,
                      sample=sample, angle_deg=angle, direction_deg=direction,
-                     name=v.get("name", ""), line=line)
+                     name=v.get("name", ""), line=line,
+                     xyz_m=None if xyz[0] is None else (xyz[0], xyz[1], xyz[2]))
 
 
 def _cells(text: str, where: str) -> list[str]:
@@ -300,9 +312,10 @@ def references_csv(references: Iterable[Reference]) -> str:
         name = r.name
         if any(c in name for c in ',"\r\n') or name != name.strip():
             name = '"' + name.replace('"', '""') + '"'
+        xyz = r.xyz_m if r.xyz_m is not None else (None, None, None)
         out.append(",".join([r.kind, _fmt(r.chainage_m), _fmt(r.end_chainage_m),
                              _fmt(r.time_s), _fmt(r.sample), _fmt(r.angle_deg),
-                             _fmt(r.direction_deg), name]))
+                             _fmt(r.direction_deg), name, *(_fmt(x) for x in xyz)]))
     return "\n".join(out) + "\n"
 
 
@@ -703,6 +716,17 @@ class Alignment:
     def matched(self) -> list[tuple[int, int]]:
         """(reference, entry) index pairs of the matched anchors."""
         return [(a.reference, a.entry) for a in self.anchors if a.entry is not None]
+
+    def centreline_anchors(self) -> list[tuple[float, float, float, float]]:
+        """(chainage, x, y, z) of every anchor whose reference has a surveyed position
+        (``xyz_m``), in chainage order: the points the centreline is held at, on the
+        aligned distance (where the map puts the reference at its chainage)."""
+        out = []
+        for a in self.anchors:
+            xyz = self.references[a.reference].xyz_m
+            if xyz is not None:
+                out.append((float(a.chainage_m), *map(float, xyz)))
+        return sorted(out)
 
     @property
     def unmatched_references(self) -> list[int]:

@@ -463,7 +463,9 @@ def analyze(
             :data:`SAMPLES_CSV_MAX_ROWS` samples, NPZ above) or ``"none"``.
         references: reference positions (a CSV path or a parsed list,
             docs/alignment.md): the creep-corrected distance is aligned to them and the
-            chainage is the aligned one (``alignment.csv``, ``alignment-spans.csv``).
+            chainage is the aligned one (``alignment.csv``, ``alignment-spans.csv``);
+            references with a surveyed position (``x_m, y_m, z_m``) hold the centreline
+            there.
         creep: divide the bend-corrected distance by the creep scale measured in the
             bends (docs/creep.md); False keeps the bend-corrected distance.
 
@@ -541,8 +543,10 @@ def analyze(
     report("features", 0.46)
     result.features = detect_features(result, result.chainage_m) if robust is not None \
         else None
+    anchors = result.alignment.centreline_anchors() if result.alignment is not None else []
     result.centreline = analysis_centreline(result, truth, distance_m=result.chainage_m,
-                                            distance_source=result.chainage_source)
+                                            distance_source=result.chainage_source,
+                                            anchors=anchors or None)
     if out_dir is not None:
         out = Path(out_dir)
         out.mkdir(parents=True, exist_ok=True)

@@ -334,6 +334,19 @@ def test_a_good_file_reads():
     assert w == Reference("weld", 1020.0, sample=344, line=5)
 
 
+def test_a_surveyed_position_is_three_coordinates_or_none():
+    text = "kind,chainage_m,time_s,x_m,y_m,z_m\nmarker,10,1,1.5,-2,0.25\nmarker,20,2,,,\n"
+    a, b = parse_references(text, "s.csv").references
+    assert a.xyz_m == (1.5, -2.0, 0.25) and b.xyz_m is None
+    with pytest.raises(ReferenceFileError) as e:
+        parse_references("kind,chainage_m,time_s,x_m,y_m,z_m\nmarker,10,1,1,,2\n", "s.csv")
+    assert str(e.value) == ("s.csv:2: x_m, y_m and z_m go together (a surveyed position), "
+                            "not one without the others")
+    with pytest.raises(ReferenceFileError) as e:
+        parse_references("kind,chainage_m,time_s,x_m,y_m,z_m\nmarker,10,1,1,a,2\n", "s.csv")
+    assert str(e.value) == "s.csv:2: y_m is not a number: 'a'"
+
+
 def test_the_csv_round_trips(tmp_path):
     refs = parse_references(GOOD).references
     path = tmp_path / "refs.csv"
@@ -407,6 +420,7 @@ reference_st = st.builds(
     sample=st.one_of(st.none(), st.integers(0, 2**40)),
     name=st.text(st.characters(codec="utf-8", exclude_characters="\r\n\x1c\x1d\x1e\x85"
                                "\u2028\u2029\x0b\x0c"), max_size=8).map(str.strip),
+    xyz_m=st.one_of(st.none(), st.tuples(*[st.floats(-1e5, 1e5, allow_nan=False)] * 3)),
 ) | st.builds(
     Reference, kind=st.just("bend"), chainage_m=st.floats(0, 1e5, allow_nan=False),
     angle_deg=st.one_of(st.none(), st.floats(0.5, 180, allow_nan=False)),
@@ -421,6 +435,7 @@ DAMAGE = [
     lambda c: [c[0], c[1] + "m", *c[2:]],                # a unit in a number
     lambda c: [c[0], "inf", *c[2:]],                     # infinite chainage
     lambda c: [c[0], c[1], "-1", *c[3:]],                # a negative time
+    lambda c: [*c[:-3], "1.5", "", ""],                  # x without y and z
 ]
 
 

@@ -366,3 +366,34 @@ def test_references_align_the_chainage(paper_run, tmp_path):
     # a parsed list does the same
     same = analyze(image, truth, plots=False, references=parse_references(text))
     np.testing.assert_array_equal(same.chainage_m, result.chainage_m)
+
+
+def test_surveyed_references_hold_the_centreline(paper_run):
+    image, truth = paper_run
+    marks = np.arange(10.0, truth.total_distance_m - 1.0, 10.0)
+    times = np.interp(marks, truth.distance_m, truth.time_s)
+    xyz = np.column_stack([np.interp(marks, truth.distance_m, truth.position_m[:, i])
+                           for i in range(3)])
+    rows = "".join(f"marker,{m:.4f},{t:.4f}," + ",".join(f"{v:.4f}" for v in p) + "\n"
+                   for m, t, p in zip(marks, times, xyz, strict=True))
+    result = analyze(image, truth, plots=False,
+                     references=parse_text("kind,chainage_m,time_s,x_m,y_m,z_m\n" + rows))
+    anchors = result.alignment.centreline_anchors()
+    assert [a[0] for a in anchors] == pytest.approx(marks)
+    c = result.centreline.centreline
+    # the line passes through every surveyed point, at its chainage
+    at = np.column_stack([np.interp(marks, result.chainage_m, v)
+                          for v in (c.x_m, c.y_m, c.z_m)])
+    assert np.max(np.abs(at - xyz)) < 0.02
+    free = analyze(image, truth, plots=False,
+                   references=parse_text("kind,chainage_m,time_s\n" + "".join(
+                       f"marker,{m:.4f},{t:.4f}\n" for m, t in zip(marks, times,
+                                                                   strict=True))))
+    held = result.centreline.errors.stats["3d"]["max_m"]
+    assert held < free.centreline.errors.stats["3d"]["max_m"]
+
+
+def parse_text(text):
+    from odoscope.host.alignment import parse_references
+
+    return parse_references(text)
