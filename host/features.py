@@ -68,7 +68,7 @@ from __future__ import annotations
 
 import json
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, field
 from numbers import Real
 from pathlib import Path
@@ -309,6 +309,33 @@ def _span_deg(angles_deg: np.ndarray) -> float:
     return float(360.0 - gaps.max())
 
 
+def _bend_zone(bend_ranges: Sequence[tuple[int, int]], before: np.ndarray, pos: np.ndarray,
+               margin_m: float) -> np.ndarray:
+    """(M,) bool: samples whose interval ``[before, pos]`` meets a bend's, widened by
+    ``margin_m`` (a bend's interval from the distance before its first record to that of
+    its last; an index outside the records leaves that side open). On a distance that
+    never decreases each bend's samples are one run found by bisection; otherwise every
+    bend is compared with every sample."""
+    m = len(pos)
+    zone = np.zeros(m, bool)
+    if not len(bend_ranges) or not m:
+        return zone
+    limits = [((before[a] if 0 <= a < m else -np.inf) - margin_m,
+               (pos[b] if 0 <= b < m else np.inf) + margin_m) for a, b in bend_ranges]
+    if bool(np.all(np.diff(pos) >= 0)) and bool(np.all(np.diff(before) >= 0)):
+        lo, hi = np.array(limits, dtype=np.float64).T
+        first = np.searchsorted(pos, lo, side="left")  # pos >= lo from here
+        end = np.searchsorted(before, hi, side="right")  # before <= hi up to here
+        keep = first < end
+        edges = np.zeros(m + 1, np.int64)
+        np.add.at(edges, first[keep], 1)
+        np.add.at(edges, end[keep], -1)
+        return np.cumsum(edges[:m]) > 0
+    for lo, hi in limits:
+        zone |= (pos >= lo) & (before <= hi)
+    return zone
+
+
 def _runs(mask: np.ndarray, bridge: int) -> list[tuple[int, int]]:
     """(first, last) inclusive of the runs of True, runs at most ``bridge`` apart merged."""
     idx = np.flatnonzero(mask)
@@ -361,14 +388,48 @@ def find_features(
     Raises:
         ValueError: bad shapes, non-finite displacements or times, fewer than 3 wheels.
     """
-    p = params or FeatureParams()
     d = np.asarray(displacement_m, dtype=np.float64)
     if d.ndim != 2 or d.shape[1] < 3:
         raise ValueError(f"displacement_m must have shape (M, N) with N >= 3, got shape "
                          f"{d.shape}")
-    m, n = d.shape
     if not np.all(np.isfinite(d)):
         raise ValueError("displacement_m must be finite")
+    return _find_features(
+        lambda a, b: d[a:b], d.shape[0], d.shape[1], time_s, angles_deg,
+        odometer_radius_m=odometer_radius_m, counts_per_m=counts_per_m,
+        distance_m=distance_m, ds_m=ds_m, k=k, phi_rad=phi_rad, roll_deg=roll_deg,
+        roll_valid=roll_valid, bend_ranges=bend_ranges, sample_index=sample_index,
+        wheel_ids=wheel_ids, lap=lap, params=params)
+
+
+#: Rows of displacements read at a time (nothing of size (M, N) is built).
+ROWS = 1 << 16
+
+
+def _find_features(
+    rows: Callable[[int, int], np.ndarray],
+    m: int,
+    n: int,
+    time_s: np.ndarray,
+    angles_deg: Sequence[float] | np.ndarray,
+    *,
+    odometer_radius_m: float,
+    counts_per_m: float | Sequence[float] | np.ndarray,
+    distance_m: np.ndarray | None,
+    ds_m: np.ndarray | None,
+    k: np.ndarray | None,
+    phi_rad: np.ndarray | None,
+    roll_deg: np.ndarray | None,
+    roll_valid: np.ndarray | None,
+    bend_ranges: Sequence[tuple[int, int]],
+    sample_index: np.ndarray | None,
+    wheel_ids: Sequence[int] | None,
+    lap: np.ndarray | None,
+    params: FeatureParams | None,
+) -> Features:
+    """:func:`find_features` of the (M, N) displacements ``rows(a, b)`` gives rows
+    ``a:b`` of, read :data:`ROWS` rows at a time (the runs of step 1 read again)."""
+    p = params or FeatureParams()
     t = np.asarray(time_s, dtype=np.float64)
     if t.shape != (m,) or not np.all(np.isfinite(t)):
         raise ValueError(f"time_s must hold {m} finite times, got shape {t.shape}")
@@ -382,7 +443,7 @@ def find_features(
     if any(x is None for x in model) and not all(x is None for x in model):
         raise ValueError("ds_m, k and phi_rad must be given together")
     if ds_m is None:
-        fit = fit_samples(d, theta, cpm)
+        fit = fit_samples(rows(0, m), theta, cpm)
         s0, kr, phi = fit.s0, fit.kr, fit.phi
     else:
         s0 = np.asarray(ds_m, dtype=np.float64)
@@ -404,30 +465,68 @@ def find_features(
                                                             & np.isfinite(roll))
         roll = np.where(ok, roll, np.nan)
 
-    # bend zones on the caller's distance
-    zone = np.zeros(m, bool)
-    for a, b in bend_ranges:
-        lo = (before[a] if 0 <= a < m else -np.inf) - p.bend_margin_m
-        hi = (pos[b] if 0 <= b < m else np.inf) + p.bend_margin_m
-        zone |= (pos >= lo) & (before <= hi)
+    zone = _bend_zone(bend_ranges, before, pos, p.bend_margin_m)
 
-    rows: list[dict] = []
+    rows_out: list[dict] = []
     contact: list[tuple[int, int]] = []
     excluded = 0
 
-    # ---- 1. one-side events against the per-wheel model
-    with np.errstate(invalid="ignore"):
-        expected = s0[:, None] * (1.0 - np.nan_to_num(kr)[:, None]
-                                  * np.cos(theta[None, :] - np.nan_to_num(phi)[:, None]))
-        forward = (s0 > 0) & np.all(expected > 0, axis=1)
-        ratio = np.where(forward[:, None], d / np.where(expected > 0, expected, 1.0), 1.0)
-        short = np.where(forward[:, None], expected - d, 0.0)
-    low = (ratio < 1.0 - p.deficit_ratio) & (short > p.tolerance_counts / cpm[None, :])
-    for a, b in _runs(low.any(axis=1), p.merge_samples):
+    # ---- 1. one-side events against the per-wheel model, block by block: the rows
+    # with a low wheel, and the leading wheel's step of every row (for step 2)
+    kr0, phi0 = np.nan_to_num(kr), np.nan_to_num(phi)
+
+    def model(a: int, b: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """(ratio, short, low, displacements) of rows a:b, each row from itself."""
+        d = rows(a, b)
+        if not np.all(np.isfinite(d)):
+            raise ValueError("displacement_m must be finite")
+        with np.errstate(invalid="ignore"):
+            expected = s0[a:b, None] * (1.0 - kr0[a:b, None]
+                                        * np.cos(theta[None, :] - phi0[a:b, None]))
+            forward = (s0[a:b] > 0) & np.all(expected > 0, axis=1)
+            ratio = np.where(forward[:, None], d / np.where(expected > 0, expected, 1.0),
+                             1.0)
+            short = np.where(forward[:, None], expected - d, 0.0)
+        low = (ratio < 1.0 - p.deficit_ratio) & (short > p.tolerance_counts / cpm[None, :])
+        return ratio, short, low, d
+
+    # rows within ``merge_samples`` of a low row (every row of a run of step 1 is),
+    # with their model values, kept as they are computed; blocks overlap by that margin
+    g = p.merge_samples
+    any_low = np.zeros(m, bool)
+    step = np.empty(m)
+    kept_rows, kept_ratio, kept_short, kept_low = [], [], [], []
+    for a in range(0, m, ROWS):
+        b = min(a + ROWS, m)
+        lo, hi = max(a - g, 0), min(b + g, m)
+        ratio_b, short_b, low_b, d = model(lo, hi)
+        row_low = low_b.any(axis=1)
+        any_low[a:b] = row_low[a - lo : b - lo]
+        step[a:b] = d[a - lo : b - lo].max(axis=1)  # the leading wheel triggers the sample
+        if row_low.any():
+            c = np.concatenate([[0], np.cumsum(row_low)])
+            j = np.arange(a - lo, b - lo)
+            near = np.flatnonzero(c[np.minimum(j + g + 1, hi - lo)] - c[np.maximum(j - g, 0)]
+                                  > 0) + (a - lo)
+            kept_rows.append(near + lo)
+            kept_ratio.append(ratio_b[near])
+            kept_short.append(short_b[near])
+            kept_low.append(low_b[near])
+        del ratio_b, short_b, low_b, d
+    kept = np.concatenate(kept_rows) if kept_rows else np.zeros(0, np.int64)
+    if kept_rows:
+        all_ratio, all_short = np.concatenate(kept_ratio), np.concatenate(kept_short)
+        all_low = np.concatenate(kept_low)
+        del kept_ratio, kept_short, kept_low
+    for a, b in _runs(any_low, p.merge_samples):
         seg = slice(a, b + 1)
-        inv = low[seg].any(axis=0)
+        sel = slice(int(np.searchsorted(kept, a)), int(np.searchsorted(kept, b + 1)))
+        if sel.stop - sel.start != b + 1 - a:  # every row of a run is within g of a low one
+            raise AssertionError(f"rows {a}..{b} of a run were not kept")
+        ratio_s, short_s, low_s = all_ratio[sel], all_short[sel], all_low[sel]
+        inv = low_s.any(axis=0)
         wheels = np.flatnonzero(inv)
-        rmin = float(ratio[seg][:, wheels].min())
+        rmin = float(ratio_s[:, wheels].min())
         if (len(wheels) == n or _span_deg(np.degrees(theta[wheels])) > p.max_opening_deg
                 or rmin < p.lifted_ratio):
             contact.append((a, b))
@@ -435,9 +534,9 @@ def find_features(
         if zone[seg].any():
             excluded += 1
             continue
-        lost_w = np.clip(short[seg][:, wheels], 0.0, None).sum(axis=0)
+        lost_w = np.clip(short_s[:, wheels], 0.0, None).sum(axis=0)
         others = ~inv
-        worst_other = float(np.clip(1.0 - ratio[seg][:, others], 0.0, None).max())
+        worst_other = float(np.clip(1.0 - ratio_s[:, others], 0.0, None).max())
         conf = (float(np.clip(1.0 - worst_other / p.deficit_ratio, 0.0, 1.0))
                 * float(np.clip((rmin - p.lifted_ratio) / max(p.lifted_ratio, 1e-9), 0, 1))
                 * (1.0 if b > a else 0.5))
@@ -449,14 +548,13 @@ def find_features(
             ang = math.atan2(float(np.sum(wsum * np.sin(theta[wheels]))),
                              float(np.sum(wsum * np.cos(theta[wheels]))))
             clock = clock_deg(math.degrees(ang + roll_mean))
-        rows.append({"kind": "branch", "position_m": float(before[a]),
+        rows_out.append({"kind": "branch", "position_m": float(before[a]),
                      "length_m": float(pos[b] - before[a]), "clock_deg": clock,
                      "wheels": tuple(ids[i] for i in wheels), "confidence": conf,
                      "lost_m": float(lost_w.sum()), "in_bend": False, "first": a, "last": b})
 
     # ---- 2. all-wheel gaps from the time each sample took
     if m >= 3:
-        step = d.max(axis=1)  # the leading wheel triggers the sample
         dt = np.diff(t, prepend=t[0])
         with np.errstate(invalid="ignore", divide="ignore"):
             v = np.where(dt > 0, step / dt, np.nan)
@@ -472,22 +570,22 @@ def find_features(
         for j in np.flatnonzero(gap):
             conf = float(np.clip(1.0 - v[j] / (r * v_ref[j]), 0.0, 1.0))
             inb = bool(zone[j])
-            rows.append({"kind": "valve" if missing[j] >= p.valve_min_m else "flange",
+            rows_out.append({"kind": "valve" if missing[j] >= p.valve_min_m else "flange",
                          "position_m": float(before[j]), "length_m": float(missing[j]),
                          "clock_deg": None, "wheels": tuple(ids),
                          "confidence": conf * (0.5 if inb else 1.0),
                          "lost_m": float(missing[j]), "in_bend": inb, "first": int(j),
                          "last": int(j)})
 
-    rows.sort(key=lambda x: (x["first"], x["kind"]))
+    rows_out.sort(key=lambda x: (x["first"], x["kind"]))
     if lap is not None:
         lp = np.asarray(lap, dtype=np.int64)
         if lp.shape != (m,):
             raise ValueError(f"lap must have shape ({m},), got {lp.shape}")
-        _recurrence(rows, lp, before, pos, p)
+        _recurrence(rows_out, lp, before, pos, p)
     out = tuple(DetectedFeature(number=i + 1, first_sample=int(sidx[x["first"]]),
                                 last_sample=int(sidx[x["last"]]), **x)
-                for i, x in enumerate(rows))
+                for i, x in enumerate(rows_out))
     return Features(rows=out, contact_losses=len(contact), excluded_in_bends=excluded,
                     samples=m, params=p, contact_ranges=tuple(contact))
 
@@ -542,8 +640,12 @@ def detect_features(result: AnalysisResult, distance_m: np.ndarray | None = None
     rec = result.records
     valid = (rec["status"].astype(np.int64) & Status.IMU_STALE) == 0
     hdr = result.header
-    return find_features(
-        dist.displacement_m[:, used], dist.time_s,
+    m = dist.n_samples
+    if len(used) < 3:
+        raise ValueError(f"displacement_m must have shape (M, N) with N >= 3, got shape "
+                         f"({m}, {len(used)})")
+    return _find_features(
+        lambda a, b: dist.displacement(slice(a, b), used), m, len(used), dist.time_s,
         np.asarray(hdr.angle_deg, dtype=np.float64)[used],
         odometer_radius_m=hdr.odometer_radius_m, counts_per_m=dist.counts_per_m[used],
         distance_m=rob.distance_m if distance_m is None else distance_m,

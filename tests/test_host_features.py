@@ -471,3 +471,75 @@ def test_bench_matching_by_hand():
     assert narrow.found["branch"] == 1 and narrow.false["branch"] == 2
     with pytest.raises(ValueError, match=r"^tolerance_m must not be negative, not -1$"):
         feature_accuracy.measure_run(result, feats, truth, tolerance_m=-1)
+
+
+@pytest.mark.parametrize("rows", [7, 1000])
+def test_blocks_of_rows_give_the_list_of_the_whole_array(paper_lap, monkeypatch, rows):
+    """The list read in blocks (runs of step 1 across block edges, the blocks' overlap)
+    is the list of one block holding every row."""
+    from odoscope.host import features as features_module
+
+    result, f = paper_lap[3], paper_lap[4]
+    assert f.contact_losses > 10  # runs enough to cross block edges
+    monkeypatch.setattr(features_module, "ROWS", rows)
+    assert detect_features(result).to_dict() == f.to_dict()
+    monkeypatch.setattr(features_module, "ROWS", 1 << 40)
+    used = np.flatnonzero(result.robust.used)
+    whole = find_features(
+        result.distance.displacement_m[:, used], result.distance.time_s,
+        np.asarray(result.header.angle_deg)[used],
+        odometer_radius_m=result.header.odometer_radius_m,
+        counts_per_m=result.distance.counts_per_m[used], distance_m=result.robust.distance_m,
+        ds_m=result.robust.ds_m, k=result.robust.k, phi_rad=result.robust.phi,
+        roll_deg=np.asarray(result.records["imu_roll"], np.float64),
+        roll_valid=~result.distance.imu_stale,
+        bend_ranges=[(b.first, b.last) for b in result.bends],
+        sample_index=result.distance.sample_index, wheel_ids=used.tolist(), lap=result.lap)
+    assert whole.to_dict() == f.to_dict()
+    assert whole.contact_ranges == f.contact_ranges
+
+
+def test_bend_zone_by_bisection_is_every_bend_against_every_sample():
+    from odoscope.host.features import _bend_zone
+
+    def brute(ranges, before, pos, margin):
+        m = len(pos)
+        zone = np.zeros(m, bool)
+        for a, b in ranges:
+            lo = (before[a] if 0 <= a < m else -np.inf) - margin
+            hi = (pos[b] if 0 <= b < m else np.inf) + margin
+            zone |= (pos >= lo) & (before <= hi)
+        return zone
+
+    rng = np.random.default_rng(4)
+    for trial in range(40):
+        m = int(rng.integers(1, 300))
+        step = np.round(rng.exponential(0.01, m), 3)  # repeats (zero steps) included
+        if trial % 4 == 3:
+            step[rng.integers(0, m)] = -0.05  # backwards: the brute force path
+        pos = np.cumsum(step)
+        before = np.concatenate([[0.0], pos[:-1]])
+        ranges = [tuple(sorted(rng.integers(-2, m + 2, 2).tolist())) for _ in range(5)]
+        for margin in (0.0, 0.02):
+            assert np.array_equal(_bend_zone(ranges, before, pos, margin),
+                                  brute(ranges, before, pos, margin)), (trial, margin)
+
+
+@pytest.mark.parametrize("rows", [2, 3, 7])
+def test_blocks_of_rows_on_synthetic_events(monkeypatch, rows):
+    """Branches whose runs bridge gaps across block edges, valves and flanges, on
+    displacements quantised to counts (the leading wheel's step varies): the list read
+    in small blocks is the list of one block."""
+    from odoscope.host import features as features_module
+
+    path = straight(400)
+    for a, b in ((20, 23), (25, 27), (61, 62), (65, 68), (140, 141)):
+        path[a:b, 1] *= 0.25
+    path[300:306, 2] *= 0.1
+    disp, t, angles = signals(path, 3, seed=3, gaps={100: 0.05, 200: 0.02, 250: 0.012})
+    params = FeatureParams(merge_samples=3)
+    monkeypatch.setattr(features_module, "ROWS", 1 << 40)
+    whole = run(disp, t, angles, params=params)
+    assert len(whole.of_kind("branch")) >= 3 and len(whole.of_kind("valve")) >= 1
+    monkeypatch.setattr(features_module, "ROWS", rows)
+    assert run(disp, t, angles, params=params).to_dict() == whole.to_dict()
