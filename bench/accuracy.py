@@ -9,16 +9,27 @@ through the model engine exactly as ``odoscope simulate --engine model`` records
 truth file the CLI would write holds the same arrays), as ``odoscope analyze`` does.
 The figures are those of the analysis' own outputs:
 
-- distance: CntS and the best CntL at the last sample against the true centreline
-  distance (:class:`odoscope.host.distance.DistanceErrors`);
+- distance: CntS, the bend-corrected distance, the chainage (the analysis' distance of
+  record, ``result.chainage_m``: the creep-corrected distance of docs/creep.md, with
+  the run's creep scale and its uncertainty) and the best CntL at the last sample
+  against the true centreline distance (:class:`odoscope.host.distance.DistanceErrors`,
+  report.json's ``chainage``);
 - bends: the analysis' bend list (the fused list of :mod:`odoscope.host.fused_bends`)
   paired with the truth's elbows (directions gravity referenced,
   :func:`odoscope.host.fused_bends.gravity_referenced_elbows`) by
   :func:`odoscope.host.bends.match_bends` (the analysis' default tolerance): angle,
-  the IMU heading change ``imu_turn_deg``, radius, direction, start and end, hits,
+  the IMU heading change ``imu_turn_deg``, radius, direction, start and end (the edges
+  on the true distance, and the bend list's own start and end, on the chainage), hits,
   misses and false alarms; beside it, as the baseline, the running-median detector
   (:func:`odoscope.host.bends.detect_bends`) on the same analysis
-  (:func:`median_result`).
+  (:func:`median_result`, on CntS);
+- the analysis' centreline (on the chainage) against the truth's positions.
+
+Then (unless ``--only-bends``) the four modules of issue 11 measure their own runs
+(:func:`run_modules`): ``bench/alignment_accuracy.py`` (also on the chainage),
+``bench/centreline_accuracy.py``, ``bench/creep_accuracy.py`` and
+``bench/feature_accuracy.py``; their goals rows join the table and their sections
+follow the others (:func:`module_sections`).
 
 The same functions measure any later estimator: :func:`run_one` gives the
 :class:`RunMetrics` of one run, :func:`summarise` the figures of a configuration,
@@ -26,6 +37,8 @@ The same functions measure any later estimator: :func:`run_one` gives the
 """
 
 # Ref: docs/ACCURACY.md (the table this script writes; issue 11's goals).
+# Ref: docs/creep.md (the chainage's creep scale), docs/alignment.md, docs/centreline.md,
+# Ref:   docs/features.md (the modules whose sections it adds).
 # Ref: docs/analysis.md (the estimators measured), docs/simulator.md (the model engine,
 # Ref:   slip presets, truth), docs/paper-models.md (curvature model, CntS trigger).
 # Ref: paper sec. 3 (10 laps of the test circuit: CntS -1.38 %, best CntL -15.67 %).
@@ -60,6 +73,7 @@ from odoscope.sim.slip import PAPER
 
 __all__ = [
     "GOALS",
+    "ModuleResults",
     "RunMetrics",
     "RunSpec",
     "Summary",
@@ -67,9 +81,11 @@ __all__ = [
     "elbow_classes",
     "measure",
     "median_result",
+    "module_sections",
     "random_available",
     "render",
     "run_all",
+    "run_modules",
     "run_one",
     "summarise",
 ]
@@ -122,12 +138,25 @@ class RunMetrics:
       ``direction_err_deg`` (wrapped to [-180, 180), NaN where unknown),
       ``start_err_m``/``end_err_m`` (the truth at the detected bend's edges against the
       elbow's, as :class:`~odoscope.host.bends.BendMatch` gives them),
-      ``chainage_start_err_m``/``chainage_end_err_m`` (the bend list's CntS positions
-      against the elbow's true positions).
+      ``chainage_start_err_m``/``chainage_end_err_m`` (the bend list's start and end
+      chainage against the elbow's true start and end).
     - ``false_alarms``: detected bends paired with no elbow; ``seconds``: wall time.
     - ``baseline``: the same figures of the running-median detector
       (:func:`odoscope.host.bends.detect_bends`, ``odoscope analyze``'s list before
       the fused one) on the same analysis, or None.
+    - ``chainage_error_pct``: the analysis' distance of record (``result.chainage_m``)
+      at the last sample against the truth there, percent (report.json's
+      ``chainage.error_pct``); ``chainage_source``: what it is (``"creep-corrected"``,
+      ``"bend-corrected"`` when the creep scale is flagged, ``"cnts"``).
+    - ``creep_scale``, ``creep_uncertainty``: the run's global creep scale and its
+      1-sigma (NaN without one, or flagged: ``creep_flagged``), docs/creep.md.
+    - ``centreline_3d_max_m``, ``centreline_3d_end_m``: the analysis' centreline (on
+      the chainage) against the truth's positions, largest and last 3D error;
+      ``centreline_closure_max_m``: its largest lap closure (NaN with one lap or no
+      centreline).
+
+    The chainage columns of the pairs are those of the bend list as ``analyze`` gives
+    it: the fused list on the chainage, the median detector's on CntS.
     """
 
     spec: RunSpec
@@ -153,6 +182,14 @@ class RunMetrics:
     false_alarms: int
     seconds: float = 0.0
     baseline: RunMetrics | None = None
+    chainage_error_pct: float = math.nan
+    chainage_source: str = "none"
+    creep_scale: float = math.nan
+    creep_uncertainty: float = math.nan
+    creep_flagged: bool = False
+    centreline_3d_max_m: float = math.nan
+    centreline_3d_end_m: float = math.nan
+    centreline_closure_max_m: float = math.nan
 
     @property
     def elbows(self) -> int:
@@ -256,6 +293,17 @@ def measure(result: AnalysisResult, pipeline: Pipeline, spec: RunSpec,
     def per_pair(f: Callable) -> np.ndarray:
         return np.array([f(b, e) for b, e in pairs], dtype=float)
 
+    chain, t = result.chainage_m, result.distance.truth_m
+    chain_pct = (100.0 * float(chain[-1] - t[-1]) / float(t[-1])
+                 if chain is not None and len(chain) and t is not None and t[-1] > 0
+                 else math.nan)
+    creep = result.creep
+    flagged = creep is None or creep.flag is not None
+    cl = result.centreline
+    cl_err = cl.errors.stats["3d"] if cl is not None and cl.errors is not None else None
+    closure = (float(np.max(cl.closure.closure_m))
+               if cl is not None and cl.closure is not None else math.nan)
+
     return RunMetrics(
         spec=spec, truth_m=err.truth_total_m, cnts_error_pct=err.cnts_error_pct,
         best_cntl_error_pct=err.best_cntl_error_pct,
@@ -276,7 +324,14 @@ def measure(result: AnalysisResult, pipeline: Pipeline, spec: RunSpec,
         chainage_start_err_m=per_pair(lambda b, e: b.start_m - e.start_m),
         chainage_end_err_m=per_pair(lambda b, e: b.end_m - e.end_m),
         false_alarms=match.n_false_positives, seconds=seconds,
-        baseline=measure(baseline, pipeline, spec) if baseline is not None else None)
+        baseline=measure(baseline, pipeline, spec) if baseline is not None else None,
+        chainage_error_pct=chain_pct, chainage_source=result.chainage_source,
+        creep_scale=math.nan if flagged else float(creep.global_scale),
+        creep_uncertainty=math.nan if flagged else float(creep.uncertainty),
+        creep_flagged=creep is not None and creep.flag is not None,
+        centreline_3d_max_m=float(cl_err["max_m"]) if cl_err else math.nan,
+        centreline_3d_end_m=float(cl_err["end_m"]) if cl_err else math.nan,
+        centreline_closure_max_m=closure)
 
 
 def run_one(spec: RunSpec, workdir: str | Path | None = None) -> RunMetrics:
@@ -347,13 +402,20 @@ class Summary:
     v: dict[str, float]
     kinds: dict[str, tuple[int, int]] = field(default_factory=dict)
     baseline: Summary | None = None
+    #: chainage source -> runs (``RunMetrics.chainage_source``).
+    sources: dict[str, int] = field(default_factory=dict)
 
 
 def summarise(name: str, runs: Sequence[RunMetrics]) -> Summary:
     """Figures of a configuration over its runs (NaN where nothing was measured).
 
     Distance, percent: ``cnts_mean``/``cnts_min``/``cnts_max`` (signed), ``cnts_worst``
-    (largest magnitude), the same for ``cntl_`` (best long counter). Bends, over every
+    (largest magnitude), the same for ``cntl_`` (best long counter), ``robust_`` (the
+    bend-corrected distance) and ``chainage_`` (the analysis' chainage); the creep scale:
+    ``creep_scale_mean``, ``creep_uncertainty_mean`` (1-sigma, absolute; over the runs
+    not flagged), ``creep_flagged`` (runs); the centreline: ``centreline_3d_max_m``
+    (largest over the runs), ``centreline_3d_end_mean_m``, ``centreline_closure_max_m``
+    (NaN where not measured). Bends, over every
     pair of every run: ``angle_mean_abs``/``angle_max_abs``/``angle_bias`` (deg), the
     same for ``imu_angle_``; ``radius_mean_abs_m``/``radius_max_abs_m``,
     ``radius_mean_abs_pct``/``radius_max_abs_pct``; ``direction_median_abs`` (deg),
@@ -367,8 +429,9 @@ def summarise(name: str, runs: Sequence[RunMetrics]) -> Summary:
     cnts = np.array([r.cnts_error_pct for r in runs], float)
     cntl = np.array([r.best_cntl_error_pct for r in runs], float)
     robust = np.array([r.robust_error_pct for r in runs], float)
+    chain = np.array([r.chainage_error_pct for r in runs], float)
     v: dict[str, float] = {}
-    for key, x in (("cnts", cnts), ("cntl", cntl), ("robust", robust)):
+    for key, x in (("cnts", cnts), ("cntl", cntl), ("robust", robust), ("chainage", chain)):
         v[f"{key}_mean"] = _stat(x, "mean")
         v[f"{key}_min"] = _stat(x, "min")
         v[f"{key}_max"] = _stat(x, "max")
@@ -405,6 +468,16 @@ def summarise(name: str, runs: Sequence[RunMetrics]) -> Summary:
     v["opposite_found"] = int(sum(np.count_nonzero(o & r.elbow_found)
                                   for o, r in zip(opp, runs, strict=True)))
     v["seconds"] = float(sum(r.seconds for r in runs))
+    v["creep_scale_mean"] = _stat(np.array([r.creep_scale for r in runs], float), "mean")
+    v["creep_uncertainty_mean"] = _stat(np.array([r.creep_uncertainty for r in runs], float),
+                                        "mean")
+    v["creep_flagged"] = sum(1 for r in runs if r.creep_flagged)
+    v["centreline_3d_max_m"] = _stat(np.array([r.centreline_3d_max_m for r in runs], float),
+                                     "max_abs")
+    v["centreline_3d_end_mean_m"] = _stat(
+        np.array([r.centreline_3d_end_m for r in runs], float), "mean")
+    v["centreline_closure_max_m"] = _stat(
+        np.array([r.centreline_closure_max_m for r in runs], float), "max_abs")
     # shares of the pairs within issue 11's goals (percent; NaN without pairs)
     a = _cat(runs, "angle_err_deg")
     s_e, e_e = _cat(runs, "start_err_m"), _cat(runs, "end_err_m")
@@ -417,6 +490,8 @@ def summarise(name: str, runs: Sequence[RunMetrics]) -> Summary:
     v["radius_within_10_pct"] = share(np.abs(rad_pct) <= 10.0)
     v["direction_within_5_pct"] = share(np.abs(d) <= 5.0)
     v["edges_within_5cm_pct"] = share((np.abs(s_e) <= 0.05) & (np.abs(e_e) <= 0.05))
+    c_s, c_e = _cat(runs, "chainage_start_err_m"), _cat(runs, "chainage_end_err_m")
+    v["chainage_within_5cm_pct"] = share((np.abs(c_s) <= 0.05) & (np.abs(c_e) <= 0.05))
     kinds: dict[str, list[int]] = {}
     for r in runs:
         for k, f in zip(r.elbow_kind, r.elbow_found, strict=True):
@@ -425,8 +500,12 @@ def summarise(name: str, runs: Sequence[RunMetrics]) -> Summary:
             row[1] += 1
     base = ([r.baseline for r in runs] if runs and all(r.baseline is not None for r in runs)
             else None)
+    sources: dict[str, int] = {}
+    for r in runs:
+        sources[r.chainage_source] = sources.get(r.chainage_source, 0) + 1
     return Summary(name, runs, v, {k: (a, b) for k, (a, b) in kinds.items()},
-                   baseline=summarise(name, base) if base is not None else None)
+                   baseline=summarise(name, base) if base is not None else None,
+                   sources=sources)
 
 
 # --------------------------------------------------------------------------- configurations
@@ -456,6 +535,214 @@ def configurations(seeds: Sequence[int] = (1, 2, 3, 4, 5), laps: int = 10,
                 RunSpec(f"random:{s}:{random_length_m:g}", 1, n, "paper", s, 10.0)
                 for s in random_seeds]
     return out
+
+
+# --------------------------------------------------------------------------- modules
+
+#: The headings of the four modules' sections, in the document's order.
+MODULE_HEADINGS = {
+    "alignment": "Alignment to references",
+    "centreline": "Centreline",
+    "creep": "Creep scale",
+    "features": "Feature list",
+}
+
+
+@dataclass
+class ModuleResults:
+    """What the four benchmark modules measured within one ``make accuracy`` run:
+    ``alignment`` (``bench/alignment_accuracy.py`` rows), ``centreline``
+    (``bench/centreline_accuracy.py`` rows), ``creep`` (``bench/creep_accuracy.py``
+    rows, grouped by ``creep_names``), ``features`` (``bench/feature_accuracy.py``
+    :func:`summarise` rows); None where not run. ``commands``: per module the call that
+    made its rows; ``seconds``: wall time per module."""
+
+    alignment: list | None = None
+    centreline: list | None = None
+    creep: list | None = None
+    creep_names: dict | None = None
+    features: list[dict] | None = None
+    commands: dict[str, str] = field(default_factory=dict)
+    seconds: dict[str, float] = field(default_factory=dict)
+
+
+#: The module of every section.
+MODULE_FILES = {"alignment": "alignment_accuracy.py", "centreline": "centreline_accuracy.py",
+                "creep": "creep_accuracy.py", "features": "feature_accuracy.py"}
+
+#: Reference distance names of the alignment rows: the analysis' chainage first.
+ALIGN_DISTANCES = ("cnts", "robust", "chainage")
+
+
+def _map(fn: Callable, items: Sequence, workers: int) -> list:
+    if workers <= 1:
+        return [fn(x) for x in items]
+    with ProcessPoolExecutor(max_workers=workers) as pool:
+        return list(pool.map(fn, items))
+
+
+def _align_one(spec: RunSpec) -> list:
+    import alignment_accuracy
+
+    return alignment_accuracy.measure_run(spec, distances=ALIGN_DISTANCES)
+
+
+def run_modules(*, workers: int = 2, laps: int = 10,
+                progress: Callable[[str], None] | None = None) -> ModuleResults:
+    """Run the four modules' own configurations (their ``main()`` defaults; the
+    alignment also on the analysis' chainage) and collect their rows."""
+    import alignment_accuracy
+    import centreline_accuracy
+    import creep_accuracy
+    import feature_accuracy
+
+    say = progress or (lambda name: None)
+    out = ModuleResults()
+    t0 = time.perf_counter()
+    say("alignment")
+    specs = alignment_accuracy.specs(range(1, 4), laps, range(1, 4))
+    out.alignment = [r for rows in _map(_align_one, specs, workers) for r in rows]
+    out.commands["alignment"] = (
+        f"alignment_accuracy.measure_run(spec, distances={ALIGN_DISTANCES!r}) for spec in "
+        f"alignment_accuracy.specs(range(1, 4), {laps}, range(1, 4))")
+    t1 = time.perf_counter()
+    out.seconds["alignment"] = t1 - t0
+    say("centreline")
+    specs = centreline_accuracy.specs(range(1, 4), laps, range(1, 6))
+    out.centreline = [r for rows in _map(centreline_accuracy.measure_run, specs, workers)
+                      for r in rows]
+    out.commands["centreline"] = f"bench/centreline_accuracy.py --laps {laps}"
+    t2 = time.perf_counter()
+    out.seconds["centreline"] = t2 - t1
+    say("creep")
+    names = creep_accuracy.configurations(laps=laps)
+    specs = [s for ss in names.values() for s in ss]
+    out.creep, out.creep_names = _map(creep_accuracy.measure_run, specs, workers), names
+    out.commands["creep"] = f"bench/creep_accuracy.py --laps {laps}"
+    t3 = time.perf_counter()
+    out.seconds["creep"] = t3 - t2
+    say("features")
+    configs = feature_accuracy.configurations(laps=laps)
+    specs = [s for v in configs.values() for s in v]
+    metrics = iter(_map(feature_accuracy.run_one, specs, workers))
+    out.features = [feature_accuracy.summarise(name, [next(metrics) for _ in v])
+                    for name, v in configs.items()]
+    out.commands["features"] = f"bench/feature_accuracy.py --laps {laps}"
+    out.seconds["features"] = time.perf_counter() - t3
+    return out
+
+
+def _worst(rows: Sequence, name: str) -> float:
+    v = [getattr(r, name) for r in rows if math.isfinite(getattr(r, name))]
+    return max(v) if v else math.nan
+
+
+def _module_rows(m: ModuleResults) -> list[tuple[str, ...]]:
+    """Goals rows (measure, configuration, before, now, goal, met, why) of the alignment
+    and the feature list."""
+    rows: list[tuple[str, ...]] = []
+    if m.alignment:
+        chain = [r for r in m.alignment if r.distance == "chainage"] or list(m.alignment)
+        by_refs: dict[str, list] = {}
+        for r in chain:
+            by_refs.setdefault(r.refs, []).append(r)
+        runs = len({r.run for r in chain})
+        cfg = (f"{runs} run{'s' if runs != 1 else ''} (paper circuit 3 and 8 odometers, "
+               "random pipelines), slip "
+               f"paper, the {chain[0].distance} aligned")
+        at = {k: _worst(v, "at_ref_max_m") for k, v in by_refs.items()}
+        between = {k: _worst(v, "between_max_pct") for k, v in by_refs.items()}
+        span_m = {k: _worst(v, "between_max_m") for k, v in by_refs.items()}
+        rows.append((
+            "alignment: at references", cfg, "-",
+            "; ".join(f"{k}: max {_f(x, '.3f')} m" for k, x in at.items()),
+            "within 0.05 m",
+            " / ".join(("yes" if x <= 0.05 else "no") if math.isfinite(x) else "-"
+                       for x in at.values()),
+            "At a marker the error is its timing error (10 ms at about 0.5 m/s: a few mm); "
+            "at an as-built bend it is the as-built's own 3 cm plus where the bend list "
+            "puts the bend's centre under slip, a few cm: a bend is an anchor good to a "
+            "few centimetres, a marker's passage time to millimetres (Alignment section)."))
+        rows.append((
+            "alignment: between references", cfg, "-",
+            "; ".join(f"{k}: max {_f(between[k], '.3f')} % of the span "
+                      f"({_f(span_m[k], '.3f')} m)" for k in by_refs),
+            "within 0.1 % of the span",
+            " / ".join(("yes" if x <= 0.1 else "no") if math.isfinite(x) else "n/a"
+                       for x in between.values()),
+            "Between two references the error is what the slip does inside the span, which "
+            "no reference at its ends can see; spans under 10 m are left out of the "
+            "percentage (n/a: no span that long, the bends being a few metres apart), their "
+            "worst error in metres is beside it."))
+    if m.features:
+        for r in m.features:
+            if "slip paper, 3 odometers" not in r["name"] and \
+                    "slip paper, 8 odometers" not in r["name"]:
+                continue
+            if "skids" in r["name"]:
+                continue
+            plural = {"valve": "valves", "branch": "branches", "flange": "flanges",
+                      "weld": "welds"}
+            found = ", ".join(
+                f"{plural[k]} {r[f'{k}_found']} of {r[f'{k}_truth']}"
+                for k in plural if r[f"{k}_truth"])
+            false = ", ".join(
+                f"{k} {r[f'{k}_false']} ({_f(r[f'{k}_false_per_km'], '.1f')} / km)"
+                for k in ("valve", "branch", "flange"))
+            rows.append((
+                "feature list", f"{r['name']} ({r['runs']} run{'s' if r['runs'] != 1 else ''}"
+                f", {r['km']:.2f} km)", "-",
+                f"found: {found}; false alarms: {false}",
+                "measured detection and false-alarm rates (no figure set)",
+                "yes (measured)",
+                "Valves: every wheel off the wall at once over the slot, which nothing else "
+                "in the simulator does; branches: only when a wheel crosses the opening; "
+                "flanges and welds have no signature of their own in the simulator (a "
+                "bounce like the random ones), so none is found; no false branch without "
+                "the skids the preset switches off (Feature list section)."))
+    return rows
+
+
+def _strip_heading(text: str) -> str:
+    """``text`` without a leading ``## `` heading line (the document sets its own)."""
+    lines = text.strip("\n").splitlines()
+    if lines and lines[0].startswith("## "):
+        lines = lines[1:]
+        while lines and not lines[0].strip():
+            lines = lines[1:]
+    return "\n".join(lines)
+
+
+def module_sections(m: ModuleResults) -> list[str]:
+    """The markdown lines of the four modules' sections (their own ``section()``
+    renderings under this document's headings, each with the call that measured it)."""
+    import alignment_accuracy
+    import centreline_accuracy
+    import creep_accuracy
+    import feature_accuracy
+
+    parts = {
+        "alignment": (lambda: alignment_accuracy.section(m.alignment, m.commands.get(
+            "alignment", "bench/alignment_accuracy.py"))) if m.alignment else None,
+        "centreline": (lambda: centreline_accuracy.section(m.centreline, m.commands.get(
+            "centreline", centreline_accuracy.COMMAND))) if m.centreline else None,
+        "creep": (lambda: creep_accuracy.section(m.creep, m.creep_names, command=m.commands.get(
+            "creep"))) if m.creep else None,
+        "features": (lambda: feature_accuracy.section(m.features, m.commands.get(
+            "features", feature_accuracy.COMMAND))) if m.features else None,
+    }
+    docs = {"alignment": "docs/alignment.md", "centreline": "docs/centreline.md",
+            "creep": "docs/creep.md", "features": "docs/features.md"}
+    lines: list[str] = []
+    for key, heading in MODULE_HEADINGS.items():
+        make = parts[key]
+        if make is None:
+            continue
+        lines += ["", f"## {heading}", "",
+                  f"Measured by `bench/{MODULE_FILES[key]}` within this `make accuracy` run "
+                  f"({m.seconds.get(key, 0.0):.0f} s wall; {docs[key]} describes the method "
+                  "and reads the figures).", "", _strip_heading(make())]
+    return lines
 
 
 # --------------------------------------------------------------------------- document
@@ -517,52 +804,116 @@ def _kind(x: Summary, kind: str) -> str:
     return f"{a} of {b} found"
 
 
-def _issue_rows(s: dict[str, Summary]) -> list[tuple[str, str, str, str, str, str]]:
-    """(measure, configuration, before: the running-median detector, now: the fused
-    list, goal, why) of issue 11's table; distance rows show the same figure twice (the
-    distance estimators are those of both lists)."""
+def _met_share(pct: float, what: str = "within") -> str:
+    """"yes" when every pair is within the goal, else how many are."""
+    if not math.isfinite(pct):
+        return "-"
+    return "yes" if pct >= 100.0 else f"no ({pct:.0f} % {what})"
+
+
+def _met_count(found: int, total: int) -> str:
+    if not total:
+        return "-"
+    return "yes" if found >= total else f"no ({total - found} of {total} missed)"
+
+
+def _met_value(mean: float, worst: float, limit: float) -> str:
+    """"yes" when the worst run is within ``limit``, "on average" when only the mean
+    is, else "no"."""
+    if not math.isfinite(worst):
+        return "-"
+    if abs(worst) <= limit:
+        return "yes"
+    if abs(mean) <= limit:
+        return "on average (not every run)"
+    return "no"
+
+
+def _chainage_text(v: dict) -> str:
+    return (f"chainage {_f(v['chainage_mean'], '+.3f')} % (worst "
+            f"{_f(v['chainage_worst'], '+.3f')} %)")
+
+
+def _creep_why(x: Summary) -> str:
+    v = x.v
+    flagged = v["creep_flagged"]
+    return (
+        "The chainage (the analysis' distance of record) is the bend-corrected distance "
+        "divided by the creep scale (docs/creep.md): the creep common to all wheels, which "
+        "no ratio of odometers shows, measured in every bend as the odometers' arc "
+        "(bridged through the slip runs) over the IMU's turn divided by the median "
+        "curvature of the clean steps, combined over the bends into one factor per run "
+        f"(mean {_f(v['creep_scale_mean'], '.4f')}) with its own 1-sigma uncertainty of "
+        f"{_f(100 * v['creep_uncertainty_mean'], '.2f')} % per run (mean of the runs' "
+        "figures, the IMU's 1 deg of yaw noise over about 30 records a bend): the goal is a "
+        "figure for one run, and a run is good only to that uncertainty"
+        + (f"; {flagged} of {len(x.runs)} runs flagged (scale 1)" if flagged else "")
+        + ". ")
+
+
+def _issue_rows(s: dict[str, Summary], sections: ModuleResults | None = None
+                ) -> list[tuple[str, str, str, str, str, str, str]]:
+    """(measure, configuration, before, now, goal, met, why) of issue 11's table. Bends:
+    before is the running-median detector, now the fused list; distances: before is
+    what the analysis reported before the creep scale (CntS, bend-corrected, best CntL),
+    now adds the chainage, the analysis' distance of record, which ``met`` judges. The
+    rows of the other modules (alignment, centreline, features) come from ``sections``
+    and the analysis' centreline of the runs; their before column is "-"."""
     rows: list[tuple[str, ...]] = []
 
     def get(name: str) -> Summary | None:
         return s.get(name)
 
-    for key, n in (("distance_3", 3), ("distance_8", 8)):
+    def before_distance(v: dict) -> str:
+        return (f"CntS {_f(v['cnts_mean'], '+.2f')} % (worst {_f(v['cnts_worst'], '+.2f')} "
+                f"%); bend-corrected {_f(v['robust_mean'], '+.2f')} %; best CntL "
+                f"{_f(v['cntl_mean'], '+.2f')} %")
+
+    for key, n, lim in (("distance_3", 3, 0.3), ("distance_8", 8, 0.1)):
         x = get(_name(n))
         if x:
             v = x.v
-            text = (f"CntS {_f(v['cnts_mean'], '+.2f')} % (worst "
-                    f"{_f(v['cnts_worst'], '+.2f')} %); bend-corrected "
-                    f"{_f(v['robust_mean'], '+.2f')} %; best CntL {_f(v['cntl_mean'], '+.2f')} %")
             rows.append((
                 f"distance, {n} odometers", f"paper circuit, slip paper, {len(x.runs)} seed"
-                + ("s" if len(x.runs) != 1 else ""), text, text, GOALS[key],
-                "CntS is the count of Sd steps of whichever wheel is fastest: every wheel's "
-                f"creep ({100 * PAPER.creep:g} % in the preset) takes distance off it, while "
-                "in every elbow "
-                "the outer wheel, which runs 1 + K r c times the centreline, adds some, "
-                "and the two only partly cancel; the bend-corrected distance removes the "
-                "elbow gain and the slip it can see, and keeps the creep common to all "
-                "wheels, which no odometer-only method can see; the long counters keep "
-                "every wheel's slip and contact losses"
+                + ("s" if len(x.runs) != 1 else ""), before_distance(v),
+                _chainage_text(v) + "; " + before_distance(v), GOALS[key],
+                _met_value(v["chainage_mean"], v["chainage_worst"], lim),
+                _creep_why(x)
+                + "Before it: CntS is the count of Sd steps of whichever wheel is fastest: "
+                f"every wheel's creep ({100 * PAPER.creep:g} % in the preset) takes "
+                "distance off it, while in every elbow the outer wheel, which runs 1 + K r c "
+                "times the centreline, adds some, and the two only partly cancel; the "
+                "bend-corrected distance removes the elbow gain and the slip it can see and "
+                "keeps the creep common to all wheels; the long counters keep every wheel's "
+                "slip and contact losses"
                 + (" (with 8 wheels the fastest is further out, so CntS reads higher)"
                    if n == 8 else "") + "."))
     nones = [get(_name(n, "none")) for n in (3, 4, 8)]
     nones = [x for x in nones if x]
     if nones:
         cntl = max(nones, key=lambda x: abs(x.v["cntl_worst"]))
-        text = ("CntS " + ", ".join(f"{_f(x.v['cnts_mean'], '+.2f')} % "
-                                    f"({x.name.split(', ')[2]})" for x in nones)
-                + "; bend-corrected worst "
-                + f"{_f(max((x.v['robust_worst'] for x in nones), key=abs), '+.3f')} %"
-                + f"; best CntL worst {_f(cntl.v['cntl_worst'], '+.2f')} %")
+        before = ("CntS " + ", ".join(f"{_f(x.v['cnts_mean'], '+.2f')} % "
+                                      f"({x.name.split(', ')[2]})" for x in nones)
+                  + "; bend-corrected worst "
+                  + f"{_f(max((x.v['robust_worst'] for x in nones), key=abs), '+.3f')} %"
+                  + f"; best CntL worst {_f(cntl.v['cntl_worst'], '+.2f')} %")
+        worst = max((x.v["chainage_worst"] for x in nones), key=abs)
+        mean = max((x.v["chainage_mean"] for x in nones), key=abs)
+        now = ("chainage " + ", ".join(f"{_f(x.v['chainage_mean'], '+.3f')} % "
+                                       f"({x.name.split(', ')[2]})" for x in nones)
+               + f", worst {_f(worst, '+.3f')} %; " + before)
+        unc = max(x.v["creep_uncertainty_mean"] for x in nones)
         rows.append((
-            "distance, no slip", "paper circuit, slip none, 3/4/8 odometers", text, text,
-            GOALS["distance_none"],
-            "Without slip CntS still follows the outermost wheel in every elbow, 2 pi r c "
+            "distance, no slip", "paper circuit, slip none, 3/4/8 odometers", before, now,
+            GOALS["distance_none"], _met_value(mean, worst, 0.05),
+            "Without slip the bend-corrected distance is exact to a few thousandths of a "
+            "percent; the creep scale, measured with no creep there, is 1 only within its "
+            f"own uncertainty ({_f(100 * unc, '.2f')} % per run), and the chainage carries "
+            "that scatter. CntS still follows the outermost wheel in every elbow, 2 pi r c "
             f"too long per 360 deg of turn (r = {ODOMETER_RADIUS_M:g} m): a few percent "
-            "on a 22.46 m lap; "
-            "each long counter is exact for its own wheel's path, which differs from the "
-            "centreline by r times the turn projected on that wheel's side."))
+            "on a 22.46 m lap; each long counter is exact for its own wheel's path, which "
+            "differs from the centreline by r times the turn projected on that wheel's "
+            "side."))
     three, eight = get(_name(3)), get(_name(8))
     none3 = get(_name(3, "none"))
     rnd = {x.name.split(", ")[2]: x for k, x in s.items() if k.startswith("random pipelines")}
@@ -576,6 +927,7 @@ def _issue_rows(s: dict[str, Summary]) -> list[tuple[str, str, str, str, str, st
     if three:
         rows.append(("bend angle", "paper circuit, slip paper, 3 odometers",
                      *pair(three, _angle), GOALS["angle"],
+                     _met_share(three.v["angle_within_2_pct"]),
                      "The angle is the IMU heading change across the bend: the mean heading "
                      f"of up to {FP.heading_samples} samples on the straight each side "
                      "(the MTi-30's 1 deg of yaw noise averages to about 0.2 deg), "
@@ -583,7 +935,7 @@ def _issue_rows(s: dict[str, Summary]) -> list[tuple[str, str, str, str, str, st
                      "median K over an arc that slip in the elbows cuts short."))
     if r3:
         rows.append(("bend angle", f"{len(r3.runs)} random pipelines, 3 odometers",
-                     *pair(r3, _angle), GOALS["angle"],
+                     *pair(r3, _angle), GOALS["angle"], _met_share(r3.v["angle_within_2_pct"]),
                      "Where two bends touch, the heading at their common edge comes from two "
                      "straight lines fitted to the heading either side, so each gets its own "
                      "turn; the maxima are back-to-back elbows of one radius in one plane "
@@ -593,6 +945,8 @@ def _issue_rows(s: dict[str, Summary]) -> list[tuple[str, str, str, str, str, st
         if x:
             rows.append((f"bend radius, {n} odometers", "paper circuit, slip paper",
                          *pair(x, _radius), GOALS[key],
+                         _met_share(x.v["radius_within_5_pct" if n == 8
+                                        else "radius_within_10_pct"]),
                          "1 over the median of the plausible per-sample K of the bend "
                          "(K r <= "
                          f"{FP.max_kr:g}): the wheels' ratio holds inside the elbow between "
@@ -603,14 +957,18 @@ def _issue_rows(s: dict[str, Summary]) -> list[tuple[str, str, str, str, str, st
                             if none3 and n == 3 else "") + "."))
     for x in rnd.values():
         n = x.name.split(", ")[2]
+        eight_n = n.startswith("8")
         rows.append((f"bend radius, {n}", f"{len(x.runs)} random pipelines",
-                     *pair(x, _radius), GOALS["radius_8" if n.startswith("8") else "radius_3"],
+                     *pair(x, _radius), GOALS["radius_8" if eight_n else "radius_3"],
+                     _met_share(x.v["radius_within_5_pct" if eight_n
+                                    else "radius_within_10_pct"]),
                      "As on the test circuit; the field bends' 0.1-0.2 1/m are read through "
                      "the straights' ~0.01 1/m of noise, and merged back-to-back elbows "
                      "count against it."))
     if three:
         rows.append(("bend direction", "paper circuit, slip paper, 3 odometers",
                      *pair(three, _direction), GOALS["direction"],
+                     _met_share(three.v["direction_within_5_pct"]),
                      "The direction of the IMU heading change in the gravity frame of the "
                      "mean heading (docs/analysis.md: 0 left, 90 up, 180 right, looking "
                      "downstream); the odometers' phi + roll, tilted by partial slip, is "
@@ -618,15 +976,18 @@ def _issue_rows(s: dict[str, Summary]) -> list[tuple[str, str, str, str, str, st
     if r3:
         rows.append(("bend direction", f"{len(r3.runs)} random pipelines, 3 odometers",
                      *pair(r3, _direction), GOALS["direction"],
+                     _met_share(r3.v["direction_within_5_pct"]),
                      "Against the truth's direction in the same gravity-referenced convention "
                      "(the pipeline-frame direction of the simulator twists against gravity "
                      "after inclined straights and 3D bends: "
-                     "`odoscope.host.fused_bends.gravity_referenced_elbows`)."))
+                     "`odoscope.host.fused_bends.gravity_referenced_elbows`); the misses "
+                     "beyond 5 deg are merged back-to-back elbows and bends of a few deg."))
     for x in rnd.values():
         n = x.name.split(", ")[2]
         rows.append((f"field bends R 20-40 D, {n}", f"{len(x.runs)} random pipelines",
                      *pair(x, lambda y: f"{y.v['field_found']} of {y.v['field']} found "
                            "(bends >= 5 deg)"), GOALS["field"],
+                     _met_count(x.v["field_found"], x.v["field"]),
                      "Candidates are samples whose median curvature vector stands "
                      f"{FP.noise_factor:g} x above the straights' own noise (~0.01 1/m, so "
                      "~0.06 1/m), not above a fixed 1 1/m; a field bend's 0.1-0.2 1/m is "
@@ -635,18 +996,21 @@ def _issue_rows(s: dict[str, Summary]) -> list[tuple[str, str, str, str, str, st
         rows.append((f"opposite elbows, no spool, {n}", f"{len(x.runs)} random pipelines",
                      *pair(x, lambda y: f"{y.v['opposite_found']} of {y.v['opposite']} "
                            "found"), GOALS["opposite"],
+                     _met_count(x.v["opposite_found"], x.v["opposite"]),
                      "The curvature vector turns by 180 deg at the joint: the run is cut "
                      f"where the direction before and after differ by more than "
                      f"{FP.split_deg:g} deg, and each part gets its own IMU turn."))
+        found, total = x.kinds.get("back-to-back", (0, 0))
         rows.append((f"back-to-back elbows, {n}", f"{len(x.runs)} random pipelines",
                      *pair(x, lambda y: _kind(y, "back-to-back")), GOALS["opposite"],
+                     _met_count(found, total),
                      "Pairs rolled out of plane are cut like opposite elbows (a 90 deg "
                      "change); pairs of one radius in one plane and direction are one "
                      "circular arc to both instruments: one bend, paired with one of the "
                      "two elbows (only the weld between them marks the joint)."))
     if not rnd:
         rows.append(("field bends, opposite elbows", "random pipelines", "not measured",
-                     "not measured", f"{GOALS['field']}; {GOALS['opposite']}",
+                     "not measured", f"{GOALS['field']}; {GOALS['opposite']}", "-",
                      "odoscope.sim.random_pipeline was not there when this table was made, "
                      "so this row is left out."))
     for x, cfg in ((three, "paper circuit, slip paper, 3 odometers"),
@@ -654,26 +1018,63 @@ def _issue_rows(s: dict[str, Summary]) -> list[tuple[str, str, str, str, str, st
         if x:
             rows.append(("bend position (start, end)", cfg, *pair(x, _position),
                          GOALS["position"],
-                         "The median curvature vector crosses the noise-relative threshold "
-                         "near each edge; the edge is then put on the raw samples: the "
-                         "start just after the last straight sample before the bend, the "
+                         _met_share(x.v["chainage_within_5cm_pct"], "of the chainages within"),
+                         "Edges: the median curvature vector crosses the noise-relative "
+                         "threshold near each edge; the edge is then put on the raw samples: "
+                         "the start just after the last straight sample before the bend, the "
                          "end on its last bend-like sample, as the wheels bounce from the "
                          "welds at a fitting's ends on (within a few mm without slip"
                          + (f": {_f(none3.v['start_mean_abs_m'], '.3f')} / "
                             f"{_f(none3.v['end_mean_abs_m'], '.3f')} m with slip none"
                             if none3 else "")
-                         + "); the "
-                         "chainage is the bend-corrected distance (CntS before), whose "
-                         "error grows with the distance run and is aligned to no "
-                         "reference."))
+                         + "). Chainage (what the bend list reports, judged here): the fused "
+                         "list's start and end are on the analysis' chainage (the "
+                         "creep-corrected distance: start the chainage before the bend's "
+                         "first record, end at its last; the median detector's on CntS), "
+                         "so they carry the chainage's error where the bend lies, the creep "
+                         "scale's uncertainty times the distance run; only references "
+                         "remove it (alignment rows below)."))
     fa_now = sum(x.v["false_alarms"] for x in s.values())
     fa_before = sum(x.baseline.v["false_alarms"] for x in s.values() if x.baseline)
     rows.append(("false alarms", "every configuration", f"{fa_before}", f"{fa_now}",
-                 "none new",
+                 "none new", "yes" if fa_now <= fa_before else "no",
                  "A candidate is kept only when the IMU turns by at least "
                  f"{FP.min_turn_deg:g} deg, {FP.turn_sigma:g} x its own noise and "
                  f"{FP.min_turn_ratio:g} x the odometers' angle: flanges, valves, branches "
                  "and slip bursts are curvature to the odometers only."))
+    if sections is not None:
+        rows += _module_rows(sections)
+    rows += _centreline_rows(three, s)
+    rows.append(("analyze at scale", "100 km, 8 odometers (10 M records)", "-",
+                 "not measured here: docs/analysis.md (\"At scale\") and "
+                 "docs/BENCHMARKS.md (`make bench`, `bench/analyze_scale.py`)",
+                 "< 1 GB peak, >= 1 M samples/s", "see docs/analysis.md",
+                 "Measured on synthetic raw dumps of 20 and 100 km through the CLI in a "
+                 "child process (wall time, VmHWM), not on the simulator's runs."))
+    return rows
+
+
+def _centreline_rows(three: Summary | None, s: dict[str, Summary]) -> list[tuple[str, ...]]:
+    """The goals rows of the analysis' own centreline (on the chainage)."""
+    rows: list[tuple[str, ...]] = []
+    r3 = next((x for k, x in s.items() if k.startswith("random pipelines")
+               and "3 odometers" in k), None)
+    for x, cfg in ((three, "paper circuit, slip paper, 3 odometers"),
+                   (r3, f"{len(r3.runs) if r3 else 0} random pipelines, 3 odometers")):
+        if x is None or not math.isfinite(x.v["centreline_3d_max_m"]):
+            continue
+        v = x.v
+        closure = (f"; lap closure max {_f(v['centreline_closure_max_m'], '.3f')} m"
+                   if math.isfinite(v["centreline_closure_max_m"]) else "")
+        rows.append((
+            "centreline (3D, on the chainage)", cfg, "-",
+            f"3D max {_f(v['centreline_3d_max_m'], '.3f')} m, at the end "
+            f"{_f(v['centreline_3d_end_mean_m'], '.3f')} m (mean){closure}",
+            "its error against the truth reported (no figure set)", "yes (reported)",
+            "The line is integrated from the IMU yaw and pitch over the chainage: with the "
+            "true distance it stays within a few cm (the yaw noise as a random walk, "
+            "Centreline section), so what is left is the chainage's own error along the "
+            "line; anchors (references) hold it."))
     return rows
 
 
@@ -706,14 +1107,18 @@ def _machine() -> str:
 
 
 def render(summaries: Sequence[Summary], *, command: str, wall_s: float,
-           workers: int, date: str | None = None, machine: str | None = None) -> str:
-    """The markdown of docs/ACCURACY.md for these summaries."""
+           workers: int, date: str | None = None, machine: str | None = None,
+           modules: ModuleResults | None = None, commit: str | None = None) -> str:
+    """The markdown of docs/ACCURACY.md for these summaries (and, with ``modules``, the
+    four modules' goals rows and sections after the existing ones; ``commit``: the
+    commit measured)."""
     s = {x.name: x for x in summaries}
     paper_runs = [r for x in summaries for r in x.runs if r.spec.circuit == PAPER_CIRCUIT]
     n_laps = paper_runs[0].spec.laps if paper_runs else 0
     laps = (f"{n_laps} lap{'s' if n_laps != 1 else ''} of the test circuit, "
             f"{paper_runs[0].truth_m:.1f} m" if paper_runs else "the test circuit")
     date = date or datetime.now(UTC).strftime("%Y-%m-%d %H:%M UTC")
+    n_mod = len(modules.seconds) if modules is not None else 0
     lines = [
         "# Accuracy",
         "",
@@ -723,9 +1128,13 @@ def render(summaries: Sequence[Summary], *, command: str, wall_s: float,
         "`bench/accuracy.py` (docs/analysis.md describes the estimators it measures,",
         "docs/simulator.md the simulator and its slip presets).",
         "",
-        f"Command: `{command}` (`make accuracy`). Date: {date}. Machine: "
-        f"{machine or _machine()}. {sum(len(x.runs) for x in summaries)} runs in "
-        f"{wall_s:.0f} s with {workers} worker processes.",
+        f"Command: `{command}` (`make accuracy`). Date: {date}. "
+        + (f"Commit measured: {commit}. " if commit else "")
+        + f"Machine: {machine or _machine()}. {sum(len(x.runs) for x in summaries)} runs "
+        "for the distance and bend tables"
+        + (f", then the {n_mod} modules' own runs (alignment, centreline, creep scale, "
+           "feature list; their sections below)" if n_mod else "")
+        + f", {wall_s:.0f} s in all with {workers} worker processes.",
         "",
         "Each run is simulated by the model engine exactly as `odoscope simulate` records "
         "it (simulator, golden model, image), decoded and analysed as `odoscope analyze` "
@@ -735,17 +1144,23 @@ def render(summaries: Sequence[Summary], *, command: str, wall_s: float,
         "",
         "## Before, now and the goal",
         "",
-        "Before: the running-median detector (`bend_detector=\"median\"`, the bend list "
-        "until the fused one: a fixed 1 1/m threshold on the median K, CntS positions); "
-        "now: the fused bend list `odoscope analyze` writes (docs/analysis.md, \"Bend "
-        "list\"), on the same runs and analyses. Distance rows show the same figure in "
-        "both columns.",
+        "Every goal of issue 11. Bend rows: before is the running-median detector "
+        "(`bend_detector=\"median\"`, the bend list until the fused one: a fixed 1 1/m "
+        "threshold on the median K, CntS positions), now the fused bend list `odoscope "
+        "analyze` writes (docs/analysis.md, \"Bend list\"), on the same runs and analyses. "
+        "Distance rows: before is what the analysis reported before the creep scale (CntS, "
+        "the bend-corrected distance, the best CntL), now adds the chainage, the analysis' "
+        "distance of record (`result.chainage_m`, report.json's `chainage`: here the "
+        "creep-corrected distance, docs/creep.md), which the met column judges. The "
+        "alignment, centreline and feature rows are new measures (before: -). Met: yes "
+        "when every run or pair is within the goal; \"on average\" when only the mean over "
+        "the runs is.",
         "",
-        "| measure | configuration | before (median detector) | now (fused list) | goal "
-        "| why the figure is what it is |",
-        "| --- | --- | --- | --- | --- | --- |",
+        "| measure | configuration | before | now | goal | met | why the figure is what "
+        "it is |",
+        "| --- | --- | --- | --- | --- | --- | --- |",
     ]
-    for row in _issue_rows(s):
+    for row in _issue_rows(s, modules):
         lines.append("| " + " | ".join(row) + " |")
     lines += [
         "",
@@ -757,11 +1172,17 @@ def render(summaries: Sequence[Summary], *, command: str, wall_s: float,
         f"{RANDOM_LENGTH_M:g} m each). CntS is `position x Sd`; best CntL the "
         "long counter that went furthest (the paper's figures: -1.38 % and -15.67 %); "
         "bend-corrected: the analysis' slip-robust centreline distance from all "
-        "odometers (docs/analysis.md).",
+        "odometers (docs/analysis.md); chainage: the analysis' distance of record, the "
+        "bend-corrected distance divided by the creep scale measured in the bends "
+        "(docs/creep.md; the bend-corrected distance where the scale is flagged, counted "
+        "in the flagged column), with the scale (mean over the runs) and its per-run "
+        "1-sigma uncertainty (mean of the runs' own figures).",
         "",
         "| configuration | runs | CntS mean | CntS range | CntS worst | bend-corrected mean "
-        "| bend-corrected worst | best CntL mean | best CntL worst |",
-        "| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |",
+        "| bend-corrected worst | chainage mean | chainage range | chainage worst "
+        "| creep scale (1-sigma) | flagged | best CntL mean | best CntL worst |",
+        "| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: "
+        "| ---: | ---: |",
     ]
     for x in summaries:
         v = x.v
@@ -769,8 +1190,11 @@ def render(summaries: Sequence[Summary], *, command: str, wall_s: float,
             f"| {x.name} | {len(x.runs)} | {_f(v['cnts_mean'], '+.3f')} % | "
             f"{_f(v['cnts_min'], '+.2f')} .. {_f(v['cnts_max'], '+.2f')} | "
             f"{_f(v['cnts_worst'], '+.3f')} % | {_f(v['robust_mean'], '+.3f')} % | "
-            f"{_f(v['robust_worst'], '+.3f')} % | {_f(v['cntl_mean'], '+.2f')} % | "
-            f"{_f(v['cntl_worst'], '+.2f')} % |")
+            f"{_f(v['robust_worst'], '+.3f')} % | {_f(v['chainage_mean'], '+.3f')} % | "
+            f"{_f(v['chainage_min'], '+.2f')} .. {_f(v['chainage_max'], '+.2f')} | "
+            f"{_f(v['chainage_worst'], '+.3f')} % | {_f(v['creep_scale_mean'], '.4f')} "
+            f"({_f(100 * v['creep_uncertainty_mean'], '.2f')} %) | {v['creep_flagged']} | "
+            f"{_f(v['cntl_mean'], '+.2f')} % | {_f(v['cntl_worst'], '+.2f')} % |")
     lines += [
         "",
         "## Bends: detection and position",
@@ -778,9 +1202,12 @@ def render(summaries: Sequence[Summary], *, command: str, wall_s: float,
         "Elbows of all runs; hits are elbows paired with a detected bend, false alarms "
         "detected bends paired with none. Edge error: the true distance at the detected "
         "bend's first and last sample against the elbow's start and end (what the "
-        "detector places); chainage error: the bend list's start and end (the fused "
-        "list: on the bend-corrected distance; the median detector: on CntS) against "
-        "the elbow's true start and end (what an ILI bend list reports). Means of the "
+        "detector places); chainage error: the bend list's start and end as `odoscope "
+        "analyze` reports them (the fused list: on the analysis' chainage, the "
+        "creep-corrected distance, start before the bend's first record and end at its "
+        "last; the median detector: on CntS) against the elbow's true start and end "
+        "(what an ILI bend list reports; no references, so it holds the chainage's "
+        "error at the bend). Means of the "
         "magnitudes, metres. Each configuration has a second row, \"(median)\": the "
         "running-median detector on the same analyses.",
         "",
@@ -873,7 +1300,30 @@ def render(summaries: Sequence[Summary], *, command: str, wall_s: float,
     ]
     for x in summaries:
         lines.append(f"| {x.name} | {len(x.runs)} | {x.v['seconds']:.1f} |")
+    if modules is not None:
+        if modules.seconds:
+            lines += ["", "The modules' sections below, wall time: " + ", ".join(
+                f"{MODULE_HEADINGS[k].lower()} {sec:.0f} s"
+                for k, sec in modules.seconds.items()) + "."]
+        lines += module_sections(modules)
     return "\n".join(lines) + "\n"
+
+
+def _commit() -> str | None:
+    """The checkout's commit (short hash), with a note when the measured sources
+    (host/, sim/, bench/) differ from it; None outside a git checkout."""
+    import subprocess
+
+    root = Path(__file__).resolve().parent.parent
+    try:
+        head = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=root,
+                              capture_output=True, text=True, check=True).stdout.strip()
+        dirty = subprocess.run(["git", "status", "--porcelain", "--", "host", "sim",
+                                "bench"], cwd=root, capture_output=True, text=True,
+                               check=True).stdout.strip()
+    except (OSError, subprocess.CalledProcessError):
+        return None
+    return head + (" (with local changes in host/, sim/ or bench/)" if dirty else "")
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -885,6 +1335,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--laps", type=int, default=10, help="laps of the paper circuit")
     p.add_argument("--random", type=int, default=20,
                    help="random pipelines per odometer count (0: none)")
+    p.add_argument("--only-bends", action="store_true",
+                   help="the distance and bend tables only (skip the alignment, "
+                   "centreline, creep-scale and feature modules)")
     a = p.parse_args(argv)
     if a.workers < 1 or a.seeds < 1 or a.laps < 1 or a.random < 0:
         print("accuracy: error: --workers, --seeds and --laps must be at least 1, --random "
@@ -901,16 +1354,20 @@ def main(argv: Sequence[str] | None = None) -> int:
             print(f"\r{i}/{n} runs", end="", file=sys.stderr, flush=True)
 
     results = run_all(specs, workers=a.workers, progress=progress)
-    wall = time.perf_counter() - t0
     if sys.stderr.isatty():
         print(file=sys.stderr)
+    modules = None
+    if not a.only_bends:
+        modules = run_modules(workers=a.workers, laps=a.laps, progress=lambda name: print(
+            f"module {name}", file=sys.stderr) if sys.stderr.isatty() else None)
+    wall = time.perf_counter() - t0
     summaries, k = [], 0
     for name, runs in configs.items():
         summaries.append(summarise(name, results[k:k + len(runs)]))
         k += len(runs)
     args = " ".join(argv if argv is not None else sys.argv[1:])
     text = render(summaries, command=f"bench/accuracy.py {args}".strip(), wall_s=wall,
-                  workers=a.workers)
+                  workers=a.workers, modules=modules, commit=_commit())
     if a.out is None:
         print(text, end="")
     else:
@@ -921,4 +1378,9 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    # run as the module ``accuracy`` (the modules import it by that name), not __main__
+    if str(Path(__file__).resolve().parent) not in sys.path:
+        sys.path.insert(0, str(Path(__file__).resolve().parent))
+    import accuracy
+
+    raise SystemExit(accuracy.main())

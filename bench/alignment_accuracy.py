@@ -68,6 +68,8 @@ __all__ = ["RefSpec", "Row", "analyse", "measure_alignment", "measure_run", "ref
 #: Issue 11's goals.
 GOAL_AT_M = 0.05
 GOAL_BETWEEN_PCT = 0.1
+#: The table's names of the distances aligned (``analysis_distance``'s names).
+DISTANCE_NAMES = {"cnts": "CntS", "robust": "bend-corrected", "chainage": "chainage"}
 #: Spans shorter than this are left out of the percentage (a few cm of bend-position
 #: error is several percent of the 0.4 m between two elbows).
 MIN_SPAN_PCT_M = 10.0
@@ -223,7 +225,7 @@ def measure_run(spec: RunSpec, refspecs: Sequence[RefSpec] = REFSPECS,
                                       offset_m=rs.chainage_offset_m, params=params)
             rows.append(Row(
                 run=_run_name(spec), refs=rs.name,
-                distance="CntS" if dname == "cnts" else "bend-corrected",
+                distance=DISTANCE_NAMES.get(dname, dname),
                 references=len(refs), anchors=len(al.anchors),
                 unmatched_references=len(al.unmatched_references),
                 unmatched_entries=len(al.unmatched_entries), entries=len(al.entries),
