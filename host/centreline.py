@@ -78,6 +78,9 @@ EULER_MAX_YAW_STEP_DEG = 90.0
 #: Points drawn per line in the plots (the tables are never reduced).
 PLOT_POINTS = 8000
 
+#: Rows formatted at a time by the writers (the text of the whole table never held).
+WRITE_ROWS = 1 << 16
+
 
 def _wrap180(a: np.ndarray) -> np.ndarray:
     return np.mod(a + 180.0, 360.0) - 180.0
@@ -246,32 +249,55 @@ class Centreline:
                      ("error_horizontal_m", errors.horizontal_m, "%.6f"),
                      ("error_vertical_m", errors.vertical_m, "%.6f"),
                      ("error_3d_m", errors.error_3d_m, "%.6f")]
-        lines = [",".join(c[0] for c in cols)]
-        table = [(np.asarray(c[1], np.float64), c[2]) for c in cols]
-        for i in range(self.n_samples):
-            lines.append(",".join(_fmt(float(v[i]), f) for v, f in table))
-        path.write_text("\n".join(lines) + "\n")
+        fmts = [c[2] for c in cols]
+        line = ",".join(fmts)
+        with open(path, "w") as f:
+            f.write(",".join(c[0] for c in cols) + "\n")
+            for a in range(0, self.n_samples, WRITE_ROWS):
+                b = min(a + WRITE_ROWS, self.n_samples)
+                table = np.column_stack([np.asarray(c[1][a:b], np.float64) for c in cols])
+                finite = np.isfinite(table).all(axis=1).tolist()
+                f.write("".join([
+                    (line % tuple(r) if ok else ",".join(_fmt(v, fm) for v, fm in zip(
+                        r, fmts, strict=True))) + "\n"
+                    for r, ok in zip(table.tolist(), finite, strict=True)]))
         return path
 
     def write_json(self, path: str | Path, errors: CentrelineErrors | None = None) -> Path:
         """``{"summary": to_dict(), "errors": errors.to_dict() or null, "samples":
         {column: [...]}}`` with the columns of :meth:`write_csv` (null for NaN)."""
         path = Path(path)
-        samples = {"distance_m": self.distance_m, "x_m": self.x_m, "y_m": self.y_m,
-                   "z_m": self.z_m, "yaw_deg": self.yaw_deg, "pitch_deg": self.pitch_deg}
-        out: dict = {"summary": self.to_dict(), "errors": None,
-                     "samples": {k: [_num(x) for x in v] for k, v in samples.items()}}
-        out["samples"]["interpolated"] = [bool(x) for x in self.interpolated]
+        columns: list[tuple[str, np.ndarray]] = [
+            ("distance_m", self.distance_m), ("x_m", self.x_m), ("y_m", self.y_m),
+            ("z_m", self.z_m), ("yaw_deg", self.yaw_deg), ("pitch_deg", self.pitch_deg),
+            ("interpolated", self.interpolated)]
         if errors is not None:
             _same_length(self, errors)
-            out["errors"] = errors.to_dict()
-            for k, v in (("true_x_m", errors.truth_m[:, 0]), ("true_y_m", errors.truth_m[:, 1]),
-                         ("true_z_m", errors.truth_m[:, 2]),
-                         ("error_horizontal_m", errors.horizontal_m),
-                         ("error_vertical_m", errors.vertical_m),
-                         ("error_3d_m", errors.error_3d_m)):
-                out["samples"][k] = [_num(x) for x in v]
-        path.write_text(json.dumps(out, allow_nan=False) + "\n")
+            columns += [("true_x_m", errors.truth_m[:, 0]), ("true_y_m", errors.truth_m[:, 1]),
+                        ("true_z_m", errors.truth_m[:, 2]),
+                        ("error_horizontal_m", errors.horizontal_m),
+                        ("error_vertical_m", errors.vertical_m),
+                        ("error_3d_m", errors.error_3d_m)]
+        # the bytes json.dumps gives for the whole document, written a block of each
+        # column at a time
+        with open(path, "w") as f:
+            f.write('{"summary": ' + json.dumps(self.to_dict(), allow_nan=False)
+                    + ', "errors": ' + json.dumps(errors.to_dict() if errors is not None
+                                                  else None, allow_nan=False)
+                    + ', "samples": {')
+            for i, (name, v) in enumerate(columns):
+                f.write((", " if i else "") + json.dumps(name) + ": [")
+                for a in range(0, len(v), WRITE_ROWS):
+                    block = v[a : a + WRITE_ROWS]
+                    if block.dtype == bool:
+                        items: list = block.tolist()
+                    elif np.isfinite(block).all():
+                        items = np.asarray(block, np.float64).tolist()
+                    else:
+                        items = [_num(x) for x in block]
+                    f.write((", " if a else "") + json.dumps(items, allow_nan=False)[1:-1])
+                f.write("]")
+            f.write("}}\n")
         return path
 
     def plot(self, path: str | Path, errors: CentrelineErrors | None = None) -> Path:

@@ -395,6 +395,66 @@ def test_csv_json_and_plot(tmp_path):
         other.write_csv(tmp_path / "x.csv", e)
 
 
+def _whole_csv(c, errors) -> str:
+    """Reference: the CSV formatted a value at a time over the whole table."""
+    cols = [("distance_m", c.distance_m, "%.6f"), ("x_m", c.x_m, "%.6f"),
+            ("y_m", c.y_m, "%.6f"), ("z_m", c.z_m, "%.6f"), ("yaw_deg", c.yaw_deg, "%.4f"),
+            ("pitch_deg", c.pitch_deg, "%.4f"),
+            ("interpolated", c.interpolated.astype(np.float64), "%d")]
+    if errors is not None:
+        cols += [("true_x_m", errors.truth_m[:, 0], "%.6f"),
+                 ("true_y_m", errors.truth_m[:, 1], "%.6f"),
+                 ("true_z_m", errors.truth_m[:, 2], "%.6f"),
+                 ("error_horizontal_m", errors.horizontal_m, "%.6f"),
+                 ("error_vertical_m", errors.vertical_m, "%.6f"),
+                 ("error_3d_m", errors.error_3d_m, "%.6f")]
+    lines = [",".join(x[0] for x in cols)]
+    for i in range(c.n_samples):
+        lines.append(",".join("" if not math.isfinite(float(v[i])) else f % float(v[i])
+                              for _, v, f in cols))
+    return "\n".join(lines) + "\n"
+
+
+def _whole_json(c, errors) -> str:
+    """Reference: json.dumps of the whole document."""
+    def num(x):
+        return float(x) if math.isfinite(float(x)) else None
+
+    samples = {"distance_m": c.distance_m, "x_m": c.x_m, "y_m": c.y_m, "z_m": c.z_m,
+               "yaw_deg": c.yaw_deg, "pitch_deg": c.pitch_deg}
+    out = {"summary": c.to_dict(), "errors": None,
+           "samples": {k: [num(x) for x in v] for k, v in samples.items()}}
+    out["samples"]["interpolated"] = [bool(x) for x in c.interpolated]
+    if errors is not None:
+        out["errors"] = errors.to_dict()
+        for k, v in (("true_x_m", errors.truth_m[:, 0]), ("true_y_m", errors.truth_m[:, 1]),
+                     ("true_z_m", errors.truth_m[:, 2]),
+                     ("error_horizontal_m", errors.horizontal_m),
+                     ("error_vertical_m", errors.vertical_m), ("error_3d_m", errors.error_3d_m)):
+            out["samples"][k] = [num(x) for x in v]
+    return json.dumps(out, allow_nan=False) + "\n"
+
+
+@pytest.mark.parametrize("rows", [1, 3, 1 << 16])
+def test_files_in_blocks_are_the_bytes_of_the_whole_table(tmp_path, monkeypatch, rows):
+    from odoscope.host import centreline as centreline_module
+
+    monkeypatch.setattr(centreline_module, "WRITE_ROWS", rows)
+    s = np.linspace(0.0, 3.0, 31)
+    valid = np.ones_like(s, bool)
+    valid[[3, 17]] = False
+    c = centreline(s, np.degrees(s / 2) - 170.0, np.full_like(s, -5.0), valid)
+    pos = c.position_m + 0.01
+    pos[[0, 5, 6, 30], 1] = math.nan  # truth unknown there: empty cells, nulls
+    e = centreline_errors(c, truth_of(s, pos), np.arange(len(s), dtype=float))
+    for errors in (e, None):
+        assert c.write_csv(tmp_path / "c.csv", errors).read_text() == _whole_csv(c, errors)
+        assert c.write_json(tmp_path / "c.json", errors).read_text() == \
+            _whole_json(c, errors)
+    empty = centreline(s[:1], [0.0], [0.0])
+    assert empty.write_json(tmp_path / "e.json").read_text() == _whole_json(empty, None)
+
+
 def test_nan_is_an_empty_csv_cell(tmp_path):
     c = centreline([0.0, 1.0], [0.0, 0.0], [0.0, 0.0])
     truth = truth_of(np.array([0.0, 1.0]), np.array([[0, 0, 0], [math.nan, 0, 0]]))
