@@ -78,6 +78,8 @@ EULER_MAX_YAW_STEP_DEG = 90.0
 #: Points drawn per line in the plots (the tables are never reduced).
 PLOT_POINTS = 8000
 
+#: Rows of steps integrated at a time (the temporaries stay small).
+STEP_ROWS = 1 << 16
 #: Rows formatted at a time by the writers (the text of the whole table never held).
 WRITE_ROWS = 1 << 16
 
@@ -422,21 +424,38 @@ def centreline(
     yaw_w = _wrap180(yaw_i)
     u = tool_axis(yaw_w, pitch_i)
 
-    # ---- steps: sample i-1 -> i; the first from the start with sample 0's attitude
-    y_rad, p_rad = np.radians(yaw_w), np.radians(pitch_i)
-    y0 = np.concatenate([y_rad[:1], y_rad[:-1]])
-    p0 = np.concatenate([p_rad[:1], p_rad[:-1]])
-    u0 = np.concatenate([u[:1], u[:-1]])
-    dyaw = np.radians(_wrap180(np.degrees(y_rad - y0)))
-    arc = np.ones(m, bool) if rule == "arc" else np.abs(dyaw) > math.radians(
-        EULER_MAX_YAW_STEP_DEG)
-    steps = np.empty((m, 3))
-    e = ~arc
-    if e.any():
-        steps[e] = _steps_euler(inc[e], y0[e], y0[e] + dyaw[e], p0[e], p_rad[e])
-    if arc.any():
-        steps[arc] = _steps_arc(inc[arc], u0[arc], u[arc])
-    pos = o + np.cumsum(steps, axis=0)
+    # ---- steps: sample i-1 -> i; the first from the start with sample 0's attitude;
+    # in blocks of rows (every step from its own two samples; the running sum carried
+    # from block to block is the one np.cumsum makes over the whole run)
+    pos = np.empty((m, 3))
+    carry = np.zeros(3)
+    n_arc = 0
+    for lo in range(0, m, STEP_ROWS):
+        hi = min(lo + STEP_ROWS, m)
+        prev = slice(max(lo - 1, 0), hi - 1)
+        y_rad, p_rad = np.radians(yaw_w[lo:hi]), np.radians(pitch_i[lo:hi])
+        y_prev, p_prev = np.radians(yaw_w[prev]), np.radians(pitch_i[prev])
+        y0 = np.concatenate([y_rad[:1], y_prev]) if lo == 0 else y_prev
+        p0 = np.concatenate([p_rad[:1], p_prev]) if lo == 0 else p_prev
+        dyaw = np.radians(_wrap180(np.degrees(y_rad - y0)))
+        arc = np.ones(hi - lo, bool) if rule == "arc" else np.abs(dyaw) > math.radians(
+            EULER_MAX_YAW_STEP_DEG)
+        n_arc += int(np.count_nonzero(arc))
+        steps = np.empty((hi - lo, 3))
+        e = ~arc
+        inc_b = inc[lo:hi]
+        if e.all():
+            steps[:] = _steps_euler(inc_b, y0, y0 + dyaw, p0, p_rad)
+        elif e.any():
+            steps[e] = _steps_euler(inc_b[e], y0[e], y0[e] + dyaw[e], p0[e], p_rad[e])
+        if arc.any():
+            rows = np.flatnonzero(arc) + lo
+            steps[arc] = _steps_arc(inc_b[arc], u[np.maximum(rows - 1, 0)], u[rows])
+        if lo:
+            steps[0] += carry
+        np.cumsum(steps, axis=0, out=pos[lo:hi])
+        carry = pos[hi - 1].copy()
+    pos += o
 
     # ---- anchors: piecewise-linear translation in distance (compass rule)
     corr = np.zeros((len(a), 3))
@@ -455,7 +474,7 @@ def centreline(
         pitch_deg=np.asarray(pitch_i, np.float64).copy(), tangent=u, interpolated=~ok,
         origin_m=(float(o[0]), float(o[1]), float(o[2])),
         start_distance_m=float(start_distance_m), rule=rule,
-        arc_steps=int(np.count_nonzero(arc)) if rule == "euler" else m,
+        arc_steps=n_arc if rule == "euler" else m,
         anchors=a, anchor_corrections_m=corr)
 
 

@@ -498,3 +498,29 @@ def test_the_centreline_of_an_analysis_follows_the_simulated_circuit(tmp_path):
                               distance_source="true")
     assert own.source == "true"
     assert own.errors.stats["3d"]["max_m"] < rep.errors.stats["3d"]["max_m"]
+
+
+@pytest.mark.parametrize("rows", [1, 2, 7])
+@pytest.mark.parametrize("rule", ["euler", "arc"])
+def test_steps_in_blocks_are_the_steps_of_the_whole_run(monkeypatch, rows, rule):
+    """Positions, tangents and the arc count integrated in blocks of rows (yaw jumps
+    past the euler rule's limit, invalid samples, reverse travel) equal one block's."""
+    from odoscope.host import centreline as centreline_module
+
+    rng = np.random.default_rng(rows)
+    m = 60
+    d = np.cumsum(rng.uniform(-0.002, 0.01, m))
+    yaw = np.cumsum(rng.normal(0.0, 5.0, m))
+    yaw[[10, 33]] += 150.0  # past the vertical: arc steps
+    pitch = np.clip(np.cumsum(rng.normal(0.0, 3.0, m)), -89.0, 89.0)
+    valid = rng.random(m) > 0.1
+    kw = {"anchors": [(float(d[20]), 1.0, 2.0, 0.5)], "origin_m": (3.0, -1.0, 0.25),
+          "start_distance_m": -0.01, "rule": rule}
+    monkeypatch.setattr(centreline_module, "STEP_ROWS", 1 << 40)
+    whole = centreline(d, yaw, pitch, valid, **kw)
+    assert rule == "arc" or 0 < whole.arc_steps < m
+    monkeypatch.setattr(centreline_module, "STEP_ROWS", rows)
+    part = centreline(d, yaw, pitch, valid, **kw)
+    for name in ("x_m", "y_m", "z_m", "tangent", "anchor_corrections_m", "yaw_deg"):
+        assert np.array_equal(getattr(part, name), getattr(whole, name)), name
+    assert part.arc_steps == whole.arc_steps
