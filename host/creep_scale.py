@@ -303,6 +303,18 @@ def _bridge(t: np.ndarray, step: np.ndarray, clean: np.ndarray, max_bridge_s: fl
     return out, bridged
 
 
+def _between(x: np.ndarray, lo: float, lo_in: bool, hi: float, hi_in: bool,
+             ordered: bool) -> slice | np.ndarray:
+    """The samples with ``lo < x`` (``<=`` if ``lo_in``) and ``x < hi`` (``<=`` if
+    ``hi_in``): a slice by bisection when ``ordered`` (``x`` never decreases), else a
+    mask."""
+    if not ordered:
+        return ((x >= lo) if lo_in else (x > lo)) & ((x <= hi) if hi_in else (x < hi))
+    a = int(np.searchsorted(x, lo, side="left" if lo_in else "right"))
+    b = int(np.searchsorted(x, hi, side="right" if hi_in else "left"))
+    return slice(a, max(a, b))
+
+
 def _hinge(s: np.ndarray, psi: np.ndarray, s1: float, s2: float, span: float,
            steps: int = 25, rounds: int = 5) -> tuple[float, float, float, float, float, bool]:
     """Least-squares flat-ramp-flat fit ``psi = a0 + (a1 - a0) clip((s - S1) / (S2 - S1),
@@ -483,6 +495,13 @@ def estimate_creep_scale(
 
     rows: list[BendScale] = []
     nan = float("nan")
+    # on distances that never decrease, the samples between two distances are one run
+    # found by bisection (cost log M a bend, not M); otherwise a mask over every sample
+    mono = bool(np.all(np.diff(s) >= 0)) and bool(np.all(np.diff(s_before) >= 0))
+
+    def between(x: np.ndarray, lo: float, lo_in: bool, hi: float, hi_in: bool
+                ) -> slice | np.ndarray:
+        return _between(x, lo, lo_in, hi, hi_in, mono)
 
     def reject(number: int, a: int, b: int, why: str, **kw: float) -> None:
         vals = {"imu_turn_deg": nan, "curvature_1_m": nan, "odometer_arc_m": nan,
@@ -502,16 +521,17 @@ def estimate_creep_scale(
         lo1 = e1 - guard_m
         hi0 = e2 + guard_m
         hi1 = min(e2 + guard_m + flat_m, next_start - guard_m)
-        before = valid & (s > lo0) & (s <= lo1)
-        after = valid & (s >= hi0) & (s < hi1)
+        w_before = between(s, lo0, False, lo1, True)
+        w_after = between(s, hi0, True, hi1, False)
+        before, after = valid[w_before], valid[w_after]
         if before.sum() < min_flat:
             reject(number, a, b, "no straight before the bend")
             continue
         if after.sum() < min_flat:
             reject(number, a, b, "no straight after the bend")
             continue
-        h0 = u[before].sum(axis=0)
-        h1 = u[after].sum(axis=0)
+        h0 = u[w_before][before].sum(axis=0)
+        h1 = u[w_after][after].sum(axis=0)
         h0 /= np.linalg.norm(h0)
         h1 /= np.linalg.norm(h1)
         cross = h1 - float(h1 @ h0) * h0
@@ -520,9 +540,11 @@ def estimate_creep_scale(
             reject(number, a, b, "turn below min_turn_deg", imu_turn_deg=turn0)
             continue
         ax2 = cross / np.linalg.norm(cross)
-        sel = valid & (s > lo0) & (s < hi1)
-        ss = s[sel]
-        psi = np.arctan2(u[sel] @ ax2, u[sel] @ h0)
+        w_sel = between(s, lo0, False, hi1, False)
+        sel = valid[w_sel]
+        ss = s[w_sel][sel]
+        u_sel = u[w_sel][sel]
+        psi = np.arctan2(u_sel @ ax2, u_sel @ h0)
         span = max(guard_m, 0.25 * (e2 - e1))
         s1, s2, a0, a1, rms, edge = _hinge(ss, psi, e1, e2, span)
         theta = a1 - a0
@@ -532,8 +554,14 @@ def estimate_creep_scale(
             continue
         length = s2 - s1
         margin = edge_fraction * length
-        inside = cl & (s_before >= s1 + margin) & (s <= s2 - margin) & np.isfinite(kk)
-        kin = kk[inside]
+        w_in = between(s_before, s1 + margin, True, math.inf, True)
+        w_end = between(s, -math.inf, True, s2 - margin, True)
+        if mono:
+            w_in = slice(w_in.start, max(w_in.start, min(w_in.stop, w_end.stop)))
+        else:
+            w_in = w_in & w_end
+        k_in = kk[w_in]
+        kin = k_in[cl[w_in] & np.isfinite(k_in)]
         if kin.size < min_clean:
             reject(number, a, b, "too few clean samples in the bend",
                    imu_turn_deg=math.degrees(theta), odometer_arc_m=length)

@@ -299,3 +299,18 @@ def test_without_robust_distance_the_scale_is_one(no_slip_lap):
     cs = creep_scale(res)
     assert cs.flag == "no robust distance" and cs.global_scale == 1.0
     assert cs.distance_m == pytest.approx(res.distance.cnts_m)
+
+
+def test_samples_between_two_distances_by_bisection_are_the_mask():
+    from odoscope.host.creep_scale import _between
+
+    rng = np.random.default_rng(9)
+    for _ in range(200):
+        x = np.sort(np.round(rng.uniform(0.0, 1.0, int(rng.integers(0, 40))), 1))  # ties
+        lo, hi = sorted(np.round(rng.uniform(-0.2, 1.2, 2), 1).tolist())
+        for lo_in in (False, True):
+            for hi_in in (False, True):
+                want = _between(x, lo, lo_in, hi, hi_in, False)
+                got = np.zeros(len(x), bool)
+                got[_between(x, lo, lo_in, hi, hi_in, True)] = True
+                assert np.array_equal(got, want), (x, lo, hi, lo_in, hi_in)
