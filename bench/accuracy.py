@@ -773,28 +773,28 @@ def _name(n: int, slip: str = "paper", sd: float = 10) -> str:
 def _angle(x: Summary) -> str:
     v = x.v
     return (f"mean {_f(v['angle_mean_abs'], '.2f')} deg, max {_f(v['angle_max_abs'], '.1f')},"
-            f" bias {_f(v['angle_bias'], '+.2f')}; {_f(v['angle_within_2_pct'], '.0f')} % "
+            f" bias {_f(v['angle_bias'], '+.2f')}; {_share(v['angle_within_2_pct'])} % "
             "within 2 deg")
 
 
 def _radius(x: Summary) -> str:
     v = x.v
     return (f"mean {_f(v['radius_mean_abs_pct'], '.1f')} %, max "
-            f"{_f(v['radius_max_abs_pct'], '.1f')} %; {_f(v['radius_within_5_pct'], '.0f')} / "
-            f"{_f(v['radius_within_10_pct'], '.0f')} % within 5 / 10 %")
+            f"{_f(v['radius_max_abs_pct'], '.1f')} %; {_share(v['radius_within_5_pct'])} / "
+            f"{_share(v['radius_within_10_pct'])} % within 5 / 10 %")
 
 
 def _direction(x: Summary) -> str:
     v = x.v
     return (f"median {_f(v['direction_median_abs'], '.2f')} deg; "
-            f"{_f(v['direction_within_5_pct'], '.0f')} % within 5 deg; "
+            f"{_share(v['direction_within_5_pct'])} % within 5 deg; "
             f"{v['direction_wrong']} of {v['pairs']} off by > 30 deg")
 
 
 def _position(x: Summary) -> str:
     v = x.v
     return (f"edges {_f(v['start_mean_abs_m'], '.3f')} / {_f(v['end_mean_abs_m'], '.3f')} m "
-            f"({_f(v['edges_within_5cm_pct'], '.0f')} % within 0.05 m); chainage "
+            f"({_share(v['edges_within_5cm_pct'])} % within 0.05 m); chainage "
             f"{_f(v['chainage_start_mean_abs_m'], '.2f')} / "
             f"{_f(v['chainage_end_mean_abs_m'], '.2f')} m")
 
@@ -804,11 +804,21 @@ def _kind(x: Summary, kind: str) -> str:
     return f"{a} of {b} found"
 
 
+def _share(pct: float) -> str:
+    """A share in percent, whole numbers, rounded down above 99 (99.7, not 100, when
+    one pair in 400 is out)."""
+    if not math.isfinite(pct):
+        return "-"
+    if 99.0 < pct < 100.0:
+        return f"{math.floor(pct * 10) / 10:.1f}"
+    return f"{pct:.0f}"
+
+
 def _met_share(pct: float, what: str = "within") -> str:
     """"yes" when every pair is within the goal, else how many are."""
     if not math.isfinite(pct):
         return "-"
-    return "yes" if pct >= 100.0 else f"no ({pct:.0f} % {what})"
+    return "yes" if pct >= 100.0 else f"no ({_share(pct)} % {what})"
 
 
 def _met_count(found: int, total: int) -> str:

@@ -325,6 +325,8 @@ def test_met_by_hand():
     assert accuracy._met_value(0.0, float("nan"), 0.3) == "-"
     assert accuracy._met_share(100.0) == "yes"
     assert accuracy._met_share(87.4) == "no (87 % within)"
+    assert accuracy._met_share(99.75) == "no (99.7 % within)"  # not "100 %"
+    assert accuracy._share(100.0) == "100" and accuracy._share(float("nan")) == "-"
     assert accuracy._met_count(3, 3) == "yes" and accuracy._met_count(1, 3) == \
         "no (2 of 3 missed)" and accuracy._met_count(0, 0) == "-"
 
