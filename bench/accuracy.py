@@ -1345,6 +1345,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--laps", type=int, default=10, help="laps of the paper circuit")
     p.add_argument("--random", type=int, default=20,
                    help="random pipelines per odometer count (0: none)")
+    p.add_argument("--commit", default=None,
+                   help="the commit measured, stated in the document (default: the git "
+                   "checkout's HEAD; for an export without git, e.g. `git archive`)")
     p.add_argument("--only-bends", action="store_true",
                    help="the distance and bend tables only (skip the alignment, "
                    "centreline, creep-scale and feature modules)")
@@ -1377,7 +1380,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         k += len(runs)
     args = " ".join(argv if argv is not None else sys.argv[1:])
     text = render(summaries, command=f"bench/accuracy.py {args}".strip(), wall_s=wall,
-                  workers=a.workers, modules=modules, commit=_commit())
+                  workers=a.workers, modules=modules,
+                  commit=a.commit or _commit())
     if a.out is None:
         print(text, end="")
     else:
