@@ -149,7 +149,16 @@ def heading_vectors(yaw_deg: np.ndarray, pitch_deg: np.ndarray) -> np.ndarray:
     Euler, pitch positive nose down, so the axis' z is ``-sin(pitch)``)."""
     y = np.radians(np.asarray(yaw_deg, np.float64))
     p = np.radians(np.asarray(pitch_deg, np.float64))
-    return np.stack([np.cos(p) * np.cos(y), np.cos(p) * np.sin(y), -np.sin(p)], axis=1)
+    if y.ndim != 1 or p.shape != y.shape:
+        return np.stack([np.cos(p) * np.cos(y), np.cos(p) * np.sin(y), -np.sin(p)], axis=1)
+    # the same values, each column written in place (no stack of whole-run temporaries)
+    out = np.empty((len(y), 3))
+    cp = np.cos(p)
+    np.multiply(cp, np.cos(y), out=out[:, 0])
+    np.multiply(cp, np.sin(y), out=out[:, 1])
+    del cp
+    np.negative(np.sin(p), out=out[:, 2])
+    return out
 
 
 def _gravity_direction_deg(t: np.ndarray, n: np.ndarray) -> float:
@@ -236,11 +245,24 @@ def _heading_noise_deg(u: np.ndarray, valid: np.ndarray) -> float:
     ok = valid[1:] & valid[:-1]
     if not ok.any():
         return math.nan
-    dots = np.clip(np.sum(u[1:][ok] * u[:-1][ok], axis=1), -1.0, 1.0)
+    # the dot products of consecutive headings, a block of pairs at a time
+    dots = np.empty(int(np.count_nonzero(ok)))
+    n = 0
+    for a in range(0, len(ok), _NOISE_ROWS):
+        b = min(a + _NOISE_ROWS, len(ok))
+        sel = ok[a:b]
+        k = int(np.count_nonzero(sel))
+        dots[n : n + k] = np.sum(u[a + 1 : b + 1][sel] * u[a:b][sel], axis=1)
+        n += k
+    np.clip(dots, -1.0, 1.0, out=dots)
     step = np.degrees(np.arccos(dots))
     # |step| of 2-D Gaussian differences of per-axis sigma s*sqrt(2): Rayleigh, median
     # s * sqrt(2) * sqrt(2 ln 2)
     return float(np.median(step) / (math.sqrt(2.0) * math.sqrt(2.0 * math.log(2.0))))
+
+
+#: Pairs of headings multiplied at a time by :func:`_heading_noise_deg`.
+_NOISE_ROWS = 1 << 16
 
 
 def _mean_heading(u: np.ndarray, valid: np.ndarray, lo: int, hi: int
@@ -477,7 +499,9 @@ def detect_fused_bends(
             else np.zeros(m))
     gravity = roll_deg is not None and bool(valid.any())
     kp = plausible(k, odometer_radius_m, p.max_kr)
-    d = np.radians(phi + roll)
+    d = np.add(phi, roll)
+    np.radians(d, out=d)
+    del roll
     xm = running_median(kp * np.cos(d), p.median_window)
     known = np.isfinite(xm)  # False: every sample of the window was slip
     xm = np.nan_to_num(xm)

@@ -297,3 +297,28 @@ def test_arrays_of_different_lengths_are_refused():
     with pytest.raises(ValueError, match=r"^yaw_deg has 99 samples, k has 100$"):
         detect_fused_bends(**{**tr, "yaw_deg": tr["yaw_deg"][:-1]})
     assert detect_fused_bends(np.zeros(0), np.zeros(0), np.zeros(0)) == []
+
+
+@pytest.mark.parametrize("rows", [1, 5, 1 << 16])
+def test_headings_and_their_noise_are_the_whole_array_formulas(monkeypatch, rows):
+    """heading_vectors written column by column, and the heading noise from blocks of
+    pairs, equal the whole-array expressions bit for bit."""
+    from odoscope.host import fused_bends as fb
+
+    monkeypatch.setattr(fb, "_NOISE_ROWS", rows)
+    rng = np.random.default_rng(rows)
+    for m in (2, 3, 50, 2001):
+        yaw = rng.uniform(-180.0, 180.0, m).astype(np.float32)
+        pitch = rng.uniform(-80.0, 80.0, m).astype(np.float32)
+        y = np.radians(np.asarray(yaw, np.float64))
+        p = np.radians(np.asarray(pitch, np.float64))
+        ref = np.stack([np.cos(p) * np.cos(y), np.cos(p) * np.sin(y), -np.sin(p)], axis=1)
+        u = fb.heading_vectors(yaw, pitch)
+        assert np.array_equal(u, ref)
+        valid = rng.random(m) > 0.2
+        valid[:2] = True
+        ok = valid[1:] & valid[:-1]
+        dots = np.clip(np.sum(u[1:][ok] * u[:-1][ok], axis=1), -1.0, 1.0)
+        want = float(np.median(np.degrees(np.arccos(dots)))
+                     / (math.sqrt(2.0) * math.sqrt(2.0 * math.log(2.0))))
+        assert fb._heading_noise_deg(u, valid) == want
