@@ -265,10 +265,8 @@ class Centreline:
                     for r, ok in zip(table.tolist(), finite, strict=True)]))
         return path
 
-    def write_json(self, path: str | Path, errors: CentrelineErrors | None = None) -> Path:
-        """``{"summary": to_dict(), "errors": errors.to_dict() or null, "samples":
-        {column: [...]}}`` with the columns of :meth:`write_csv` (null for NaN)."""
-        path = Path(path)
+    def _columns(self, errors: CentrelineErrors | None) -> list[tuple[str, np.ndarray]]:
+        """(name, (M,) array) of every per-sample column, in :meth:`write_csv`'s order."""
         columns: list[tuple[str, np.ndarray]] = [
             ("distance_m", self.distance_m), ("x_m", self.x_m), ("y_m", self.y_m),
             ("z_m", self.z_m), ("yaw_deg", self.yaw_deg), ("pitch_deg", self.pitch_deg),
@@ -280,13 +278,39 @@ class Centreline:
                         ("error_horizontal_m", errors.horizontal_m),
                         ("error_vertical_m", errors.vertical_m),
                         ("error_3d_m", errors.error_3d_m)]
+        return columns
+
+    def write_npz(self, path: str | Path, errors: CentrelineErrors | None = None) -> Path:
+        """The columns of :meth:`write_csv` as an uncompressed NPZ (``numpy.load``), one
+        array each under the same names: float64 (NaN kept), ``interpolated`` bool.
+        Written column by column. Returns the path."""
+        import zipfile
+
+        path = Path(path)
+        columns = self._columns(errors)
+        with zipfile.ZipFile(path, "w", compression=zipfile.ZIP_STORED, allowZip64=True) as z:
+            for name, v in columns:
+                column = np.ascontiguousarray(v, dtype=bool if name == "interpolated"
+                                              else np.float64)
+                with z.open(f"{name}.npy", "w", force_zip64=True) as f:
+                    np.lib.format.write_array(f, column, allow_pickle=False)
+        return path
+
+    def write_json(self, path: str | Path, errors: CentrelineErrors | None = None, *,
+                   samples: bool = True) -> Path:
+        """``{"summary": to_dict(), "errors": errors.to_dict() or null, "samples":
+        {column: [...]}}`` with the columns of :meth:`write_csv` (null for NaN);
+        ``samples=False`` writes ``"samples": null`` (the columns in an NPZ instead,
+        :meth:`write_npz`)."""
+        path = Path(path)
+        columns = self._columns(errors) if samples else []
         # the bytes json.dumps gives for the whole document, written a block of each
         # column at a time
         with open(path, "w") as f:
             f.write('{"summary": ' + json.dumps(self.to_dict(), allow_nan=False)
                     + ', "errors": ' + json.dumps(errors.to_dict() if errors is not None
                                                   else None, allow_nan=False)
-                    + ', "samples": {')
+                    + ', "samples": ' + ("{" if samples else "null"))
             for i, (name, v) in enumerate(columns):
                 f.write((", " if i else "") + json.dumps(name) + ": [")
                 for a in range(0, len(v), WRITE_ROWS):
@@ -299,7 +323,7 @@ class Centreline:
                         items = [_num(x) for x in block]
                     f.write((", " if a else "") + json.dumps(items, allow_nan=False)[1:-1])
                 f.write("]")
-            f.write("}}\n")
+            f.write("}}\n" if samples else "}\n")
         return path
 
     def plot(self, path: str | Path, errors: CentrelineErrors | None = None) -> Path:
@@ -668,12 +692,24 @@ class CentrelineReport:
                 "errors": self.errors.to_dict() if self.errors is not None else None,
                 "lap_closure": self.closure.to_dict() if self.closure is not None else None}
 
-    def write(self, out_dir: str | Path, plot: bool = True) -> list[Path]:
-        """``centreline.csv``, ``centreline.json`` and (``plot``) ``centreline.png``."""
+    def write(self, out_dir: str | Path, plot: bool = True, table: str = "csv"
+              ) -> list[Path]:
+        """``centreline.csv``, ``centreline.json`` (with every sample) and (``plot``)
+        ``centreline.png``; with ``table="npz"`` the samples go to ``centreline.npz``
+        (:meth:`Centreline.write_npz`) and ``centreline.json`` holds ``"samples":
+        null`` (for runs too long for text: about 12 us a sample as CSV and JSON).
+        Raises ``ValueError`` for another ``table``."""
+        if table not in ("csv", "npz"):
+            raise ValueError(f"table must be 'csv' or 'npz', not {table!r}")
         out = Path(out_dir)
         out.mkdir(parents=True, exist_ok=True)
-        files = [self.centreline.write_csv(out / "centreline.csv", self.errors),
-                 self.centreline.write_json(out / "centreline.json", self.errors)]
+        c = self.centreline
+        if table == "csv":
+            files = [c.write_csv(out / "centreline.csv", self.errors),
+                     c.write_json(out / "centreline.json", self.errors)]
+        else:
+            files = [c.write_npz(out / "centreline.npz", self.errors),
+                     c.write_json(out / "centreline.json", self.errors, samples=False)]
         if plot:
             files.append(self.centreline.plot(out / "centreline.png", self.errors))
         return files

@@ -524,3 +524,33 @@ def test_steps_in_blocks_are_the_steps_of_the_whole_run(monkeypatch, rows, rule)
     for name in ("x_m", "y_m", "z_m", "tangent", "anchor_corrections_m", "yaw_deg"):
         assert np.array_equal(getattr(part, name), getattr(whole, name)), name
     assert part.arc_steps == whole.arc_steps
+
+
+def test_report_writes_the_samples_as_npz_on_request(tmp_path):
+    from odoscope.host.centreline import CentrelineReport
+
+    s = np.linspace(0.0, 3.0, 31)
+    valid = np.ones_like(s, bool)
+    valid[4] = False
+    c = centreline(s, np.degrees(s / 2), np.full_like(s, -5.0), valid)
+    pos = c.position_m + 0.01
+    pos[7, 0] = math.nan
+    e = centreline_errors(c, truth_of(s, pos), np.arange(len(s), dtype=float))
+    rep = CentrelineReport(centreline=c, source="robust", errors=e, closure=None)
+    files = rep.write(tmp_path / "n", plot=False, table="npz")
+    assert [p.name for p in files] == ["centreline.npz", "centreline.json"]
+    data = np.load(files[0])
+    text = rep.write(tmp_path / "t", plot=False)
+    doc = json.loads(text[1].read_text())
+    assert data.files == list(doc["samples"])
+    for name in data.files:
+        want = np.array([np.nan if v is None else v for v in doc["samples"][name]])
+        assert np.array_equal(data[name].astype(np.float64), want.astype(np.float64),
+                              equal_nan=True), name
+    assert data["interpolated"].dtype == bool and data["x_m"].dtype == np.float64
+    short = json.loads(files[1].read_text())
+    assert short["samples"] is None
+    assert short["summary"] == doc["summary"] and short["errors"] == doc["errors"]
+    with pytest.raises(ValueError) as err:
+        rep.write(tmp_path / "x", table="parquet")
+    assert str(err.value) == "table must be 'csv' or 'npz', not 'parquet'"
