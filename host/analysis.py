@@ -460,7 +460,9 @@ def analyze(
         plots: write the PNGs (with ``out_dir``).
         samples: the per-sample table: ``"csv"`` (``samples.csv``), ``"npz"``
             (``samples.npz``, :func:`write_samples_npz`), ``"auto"`` (default: CSV up to
-            :data:`SAMPLES_CSV_MAX_ROWS` samples, NPZ above) or ``"none"``.
+            :data:`SAMPLES_CSV_MAX_ROWS` samples, NPZ above) or ``"none"``; where it is
+            NPZ the centreline's samples are too (``centreline.npz``, and
+            ``centreline.json`` without them).
         references: reference positions (a CSV path or a parsed list,
             docs/alignment.md): the creep-corrected distance is aligned to them and the
             chainage is the aligned one (``alignment.csv``, ``alignment-spans.csv``);
@@ -569,7 +571,9 @@ def analyze(
             result.files.append(result.features.write_csv(out / "features.csv"))
             result.files.append(result.features.write_json(out / "features.json"))
         if result.centreline is not None:
-            result.files.extend(result.centreline.write(out, plot=plots))
+            # the centreline's samples follow the samples table: NPZ where it is NPZ
+            result.files.extend(result.centreline.write(
+                out, plot=plots, table="npz" if kind == "npz" else "csv"))
         if plots:
             from . import plots as plotting
 
