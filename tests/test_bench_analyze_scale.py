@@ -280,6 +280,12 @@ def test_samples_format_choice(small, tmp_path, monkeypatch):
     r = analyze(image, out_dir=tmp_path / "b", plots=False)
     assert "samples.npz" in {p.name for p in r.files}
     assert "samples.npz" in json.loads((tmp_path / "b" / "report.json").read_text())["files"]
+    # the centreline's samples follow the table into an NPZ
+    names = {p.name for p in r.files}
+    assert {"centreline.npz", "centreline.json"} <= names and "centreline.csv" not in names
+    assert json.loads((tmp_path / "b" / "centreline.json").read_text())["samples"] is None
+    text = json.loads((tmp_path / "a" / "centreline.json").read_text())["samples"]
+    assert np.array_equal(np.load(tmp_path / "b" / "centreline.npz")["x_m"], text["x_m"])
     r = analyze(image, out_dir=tmp_path / "c", plots=False, samples="csv")
     assert (tmp_path / "c" / "samples.csv").read_text() == \
         (tmp_path / "a" / "samples.csv").read_text()
