@@ -163,7 +163,7 @@ class Centreline:
       ``z_m`` (M,): its position, metres, ENU (anchored when anchors were given).
     - ``yaw_deg``, ``pitch_deg`` (M,): the attitude integrated, yaw wrapped to
       [-180, 180), interpolated where ``interpolated`` (M,) is set; ``tangent`` (M, 3):
-      the tool-axis unit vectors.
+      the tool-axis unit vectors (:func:`tool_axis` of them, computed when asked).
     - ``origin_m``: position at ``start_distance_m`` before anchoring; ``rule``: the
       integration rule; ``arc_steps``: steps the euler rule handed to the arc rule.
     - ``anchors`` (K, 4): ``(distance_m, x_m, y_m, z_m)``; ``anchor_corrections_m`` (K, 3):
@@ -176,7 +176,6 @@ class Centreline:
     z_m: np.ndarray
     yaw_deg: np.ndarray
     pitch_deg: np.ndarray
-    tangent: np.ndarray
     interpolated: np.ndarray
     origin_m: tuple[float, float, float]
     start_distance_m: float
@@ -188,6 +187,11 @@ class Centreline:
     @property
     def n_samples(self) -> int:
         return len(self.distance_m)
+
+    @property
+    def tangent(self) -> np.ndarray:
+        """(M, 3) tool-axis unit vectors of the attitude (not stored: 24 bytes a sample)."""
+        return tool_axis(self.yaw_deg, self.pitch_deg)
 
     @property
     def position_m(self) -> np.ndarray:
@@ -208,10 +212,9 @@ class Centreline:
         """JSON-ready summary: samples, interpolated samples, rule, distances, path
         length, start and end points, the end's offset from the start (3D, horizontal,
         vertical), extents of x, y, z, the anchors and the drift found at them."""
-        p = self.position_m
         start = np.array(self.origin_m) + (self.anchor_corrections_m[0] if self.anchored
                                            else 0.0)
-        end = p[-1]
+        end = np.array([self.x_m[-1], self.y_m[-1], self.z_m[-1]])  # no (M, 3) stack
         off = end - start
         return {
             "samples": self.n_samples,
@@ -446,7 +449,6 @@ def centreline(
     yaw_i = np.interp(q, q[ok], yaw_u) if not ok.all() else yaw_u
     pitch_i = np.interp(q, q[ok], pitch[ok]) if not ok.all() else pitch
     yaw_w = _wrap180(yaw_i)
-    u = tool_axis(yaw_w, pitch_i)
 
     # ---- steps: sample i-1 -> i; the first from the start with sample 0's attitude;
     # in blocks of rows (every step from its own two samples; the running sum carried
@@ -474,7 +476,9 @@ def centreline(
             steps[e] = _steps_euler(inc_b[e], y0[e], y0[e] + dyaw[e], p0[e], p_rad[e])
         if arc.any():
             rows = np.flatnonzero(arc) + lo
-            steps[arc] = _steps_arc(inc_b[arc], u[np.maximum(rows - 1, 0)], u[rows])
+            before = np.maximum(rows - 1, 0)
+            steps[arc] = _steps_arc(inc_b[arc], tool_axis(yaw_w[before], pitch_i[before]),
+                                    tool_axis(yaw_w[rows], pitch_i[rows]))
         if lo:
             steps[0] += carry
         np.cumsum(steps, axis=0, out=pos[lo:hi])
@@ -495,7 +499,7 @@ def centreline(
         pos = pos + np.stack([np.interp(d, a[:, 0], corr[:, j]) for j in range(3)], axis=-1)
     return Centreline(
         distance_m=d.copy(), x_m=pos[:, 0], y_m=pos[:, 1], z_m=pos[:, 2], yaw_deg=yaw_w,
-        pitch_deg=np.asarray(pitch_i, np.float64).copy(), tangent=u, interpolated=~ok,
+        pitch_deg=np.asarray(pitch_i, np.float64).copy(), interpolated=~ok,
         origin_m=(float(o[0]), float(o[1]), float(o[2])),
         start_distance_m=float(start_distance_m), rule=rule,
         arc_steps=n_arc if rule == "euler" else m,
@@ -658,9 +662,9 @@ def lap_closure(c: Centreline, lap: Sequence[int] | np.ndarray) -> LapClosure:
     change = np.flatnonzero(np.diff(lp) != 0) + 1
     first = np.concatenate([[0], change]).astype(np.int64)
     nxt = np.concatenate([change, [c.n_samples - 1]]).astype(np.int64)
-    p, u = c.position_m, c.tangent
+    p = c.position_m
     vec = p[nxt] - p[first]
-    h = u[first, :2]
+    h = tool_axis(c.yaw_deg[first], c.pitch_deg[first])[:, :2]
     hn = np.linalg.norm(h, axis=1)
     with np.errstate(invalid="ignore", divide="ignore"):
         h = np.where(hn[:, None] > 1e-9, h / np.where(hn > 1e-9, hn, 1.0)[:, None], np.nan)
