@@ -67,9 +67,9 @@ from odoscope.host.fused_bends import FusedBendParams, gravity_referenced_elbows
 from odoscope.host.image import write_image
 from odoscope.host.reader import read_image
 from odoscope.sim import golden
-from odoscope.sim.pig import ODOMETER_RADIUS_M, simulate_run
+from odoscope.sim.pig import ODOMETER_RADIUS_M, SimRun, simulate_run
 from odoscope.sim.pipeline import Pipeline, load_pipeline
-from odoscope.sim.slip import PAPER
+from odoscope.sim.slip import PAPER, SlipModel
 
 __all__ = [
     "GOALS",
@@ -334,19 +334,31 @@ def measure(result: AnalysisResult, pipeline: Pipeline, spec: RunSpec,
         centreline_closure_max_m=closure)
 
 
-def run_one(spec: RunSpec, workdir: str | Path | None = None) -> RunMetrics:
-    """Simulate, record, write, decode and analyse one run; its :class:`RunMetrics`.
-    The image goes to ``workdir`` (default: a temporary folder, removed after)."""
-    t0 = time.perf_counter()
+def analysed(spec: RunSpec, workdir: str | Path | None = None, *,
+             slip: str | SlipModel | None = None) -> tuple[Pipeline, SimRun, AnalysisResult]:
+    """(pipeline, run, analysis with truth) of one run: simulated as ``odoscope simulate``
+    records it (simulator, golden model, image written and decoded) and analysed as
+    ``odoscope analyze`` does, without plots. ``slip`` replaces ``spec.slip`` (a
+    :class:`~odoscope.sim.slip.SlipModel` the spec cannot name); the image goes to
+    ``workdir`` (default: a temporary folder, removed after). Every benchmark of
+    ``make accuracy`` runs its simulations through here."""
     pipeline = _pipeline(spec)
     run = simulate_run(pipeline, laps=spec.laps, n_odometers=spec.odometers,
-                       sampling_mm=spec.sampling_mm, slip=spec.slip, seed=spec.seed)
+                       sampling_mm=spec.sampling_mm, slip=spec.slip if slip is None else slip,
+                       seed=spec.seed)
     records = golden.run(run.header, run.counts, run.imu)
     with tempfile.TemporaryDirectory(dir=workdir) as tmp:
         path = Path(tmp) / "run.img"
         write_image(path, run.header, records)
         image = read_image(path)
-    result = analyze(image, run.truth, None, plots=False)
+    return pipeline, run, analyze(image, run.truth, None, plots=False)
+
+
+def run_one(spec: RunSpec, workdir: str | Path | None = None) -> RunMetrics:
+    """Simulate, record, write, decode and analyse one run (:func:`analysed`); its
+    :class:`RunMetrics`."""
+    t0 = time.perf_counter()
+    pipeline, run, result = analysed(spec, workdir)
     return measure(result, pipeline, spec, time.perf_counter() - t0,
                    baseline=median_result(result, run.truth))
 

@@ -35,7 +35,6 @@ import argparse
 import itertools
 import math
 import sys
-import tempfile
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -45,7 +44,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from accuracy import PAPER_CIRCUIT, RunSpec
+from accuracy import PAPER_CIRCUIT, RunSpec, analysed
 
 from odoscope.host.alignment import (
     Alignment,
@@ -54,13 +53,8 @@ from odoscope.host.alignment import (
     align_analysis,
     analysis_distance,
 )
-from odoscope.host.analysis import AnalysisResult, analyze
-from odoscope.host.image import write_image
-from odoscope.host.reader import read_image
+from odoscope.host.analysis import AnalysisResult
 from odoscope.host.truth import Truth
-from odoscope.sim import golden
-from odoscope.sim.pig import simulate_run
-from odoscope.sim.pipeline import load_pipeline
 
 __all__ = ["RefSpec", "Row", "analyse", "measure_alignment", "measure_run", "references",
            "section"]
@@ -121,16 +115,10 @@ class Row:
 
 def analyse(spec: RunSpec) -> tuple[AnalysisResult, Truth]:
     """Simulate, record, write, decode and analyse one run as ``bench/accuracy.py``'s
-    ``run_one`` does; the analysis (with truth) and the truth."""
-    pipeline = load_pipeline(spec.circuit)
-    run = simulate_run(pipeline, laps=spec.laps, n_odometers=spec.odometers,
-                       sampling_mm=spec.sampling_mm, slip=spec.slip, seed=spec.seed)
-    records = golden.run(run.header, run.counts, run.imu)
-    with tempfile.TemporaryDirectory() as tmp:
-        path = Path(tmp) / "run.img"
-        write_image(path, run.header, records)
-        image = read_image(path)
-    return analyze(image, run.truth, None, plots=False), run.truth
+    ``run_one`` does (:func:`accuracy.analysed`); the analysis (with truth) and the
+    truth."""
+    _, run, result = analysed(spec)
+    return result, run.truth
 
 
 def _truth_time(truth: Truth, s_m: np.ndarray) -> np.ndarray:

@@ -33,7 +33,6 @@ from __future__ import annotations
 import argparse
 import math
 import sys
-import tempfile
 import time
 from collections.abc import Sequence
 from concurrent.futures import ProcessPoolExecutor
@@ -44,20 +43,16 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from accuracy import PAPER_CIRCUIT, RANDOM_LENGTH_M, RunSpec, _pipeline
+from accuracy import PAPER_CIRCUIT, RANDOM_LENGTH_M, RunSpec, _pipeline, analysed
 
-from odoscope.host.analysis import AnalysisResult, analyze
+from odoscope.host.analysis import AnalysisResult
 from odoscope.host.centreline import (
     centreline,
     centreline_errors,
     lap_closure,
 )
 from odoscope.host.format import Status
-from odoscope.host.image import write_image
-from odoscope.host.reader import read_image
 from odoscope.host.truth import Truth
-from odoscope.sim import golden
-from odoscope.sim.pig import simulate_run
 
 __all__ = ["DISTANCES", "Row", "analyse", "measure", "measure_run", "section", "specs"]
 
@@ -94,16 +89,10 @@ class Row:
 
 def analyse(spec: RunSpec) -> tuple[AnalysisResult, Truth]:
     """Simulate, record, write, decode and analyse one run as ``bench/accuracy.py``'s
-    ``run_one`` does; the analysis (with truth) and the truth."""
-    pipeline = _pipeline(spec)
-    run = simulate_run(pipeline, laps=spec.laps, n_odometers=spec.odometers,
-                       sampling_mm=spec.sampling_mm, slip=spec.slip, seed=spec.seed)
-    records = golden.run(run.header, run.counts, run.imu)
-    with tempfile.TemporaryDirectory() as tmp:
-        path = Path(tmp) / "run.img"
-        write_image(path, run.header, records)
-        image = read_image(path)
-    return analyze(image, run.truth, None, plots=False), run.truth
+    ``run_one`` does (:func:`accuracy.analysed`); the analysis (with truth) and the
+    truth."""
+    _, run, result = analysed(spec)
+    return result, run.truth
 
 
 def _run_name(spec: RunSpec) -> str:

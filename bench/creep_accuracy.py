@@ -24,7 +24,6 @@ import math
 import os
 import platform
 import sys
-import tempfile
 import time
 from collections.abc import Sequence
 from concurrent.futures import ProcessPoolExecutor
@@ -37,14 +36,10 @@ import numpy as np
 if str(Path(__file__).resolve().parent) not in sys.path:
     sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from accuracy import PAPER_CIRCUIT, RANDOM_LENGTH_M, RunSpec, _pipeline
+from accuracy import PAPER_CIRCUIT, RANDOM_LENGTH_M, RunSpec, analysed
 
-from odoscope.host.analysis import AnalysisResult, analyze
+from odoscope.host.analysis import AnalysisResult
 from odoscope.host.creep_scale import CreepScale, creep_scale
-from odoscope.host.image import write_image
-from odoscope.host.reader import read_image
-from odoscope.sim import golden
-from odoscope.sim.pig import simulate_run
 from odoscope.sim.slip import PAPER, SlipModel
 
 __all__ = ["CREEP_ONLY", "CreepRow", "analyse", "configurations", "diagnose", "measure_run",
@@ -84,16 +79,8 @@ class CreepRow:
 def analyse(spec: RunSpec) -> tuple[AnalysisResult, object]:
     """Simulate, record, write, decode and analyse ``spec`` as bench/accuracy.py's
     ``run_one`` does; (analysis, run). ``spec.slip == "creep"`` is :data:`CREEP_ONLY`."""
-    pipeline = _pipeline(spec)
-    slip = CREEP_ONLY if spec.slip == "creep" else spec.slip
-    run = simulate_run(pipeline, laps=spec.laps, n_odometers=spec.odometers,
-                       sampling_mm=spec.sampling_mm, slip=slip, seed=spec.seed)
-    records = golden.run(run.header, run.counts, run.imu)
-    with tempfile.TemporaryDirectory() as tmp:
-        path = Path(tmp) / "run.img"
-        write_image(path, run.header, records)
-        image = read_image(path)
-    return analyze(image, run.truth, None, plots=False), run
+    _, run, result = analysed(spec, slip=CREEP_ONLY if spec.slip == "creep" else None)
+    return result, run
 
 
 def _pct(v: float, ref: float) -> float:

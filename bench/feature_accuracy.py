@@ -35,7 +35,6 @@ from __future__ import annotations
 import argparse
 import math
 import sys
-import tempfile
 import time
 from collections.abc import Sequence
 from concurrent.futures import ProcessPoolExecutor
@@ -50,17 +49,14 @@ from accuracy import (
     PAPER_CIRCUIT,
     RANDOM_LENGTH_M,
     RunSpec,
+    analysed,
     random_available,
 )
 
-from odoscope.host.analysis import AnalysisResult, analyze
+from odoscope.host.analysis import AnalysisResult
 from odoscope.host.features import Features, clock_deg, detect_features
-from odoscope.host.image import write_image
-from odoscope.host.reader import read_image
 from odoscope.host.truth import Truth
-from odoscope.sim import golden
-from odoscope.sim.pig import simulate_run
-from odoscope.sim.pipeline import Pipeline, load_pipeline
+from odoscope.sim.pipeline import Pipeline
 from odoscope.sim.slip import CAUSES, PAPER, SlipEvents, SlipModel
 
 __all__ = ["KINDS", "FeatureRunMetrics", "analysed", "configurations", "measure_run",
@@ -213,20 +209,6 @@ def measure_run(result: AnalysisResult, features: Features, truth: Truth, *,
         background_contacts=background, background_m=max(total - excluded, 0.0),
         found_recurring={k: int(found_rec[k].sum()) for k in KINDS} if laps else None,
         false_recurring=dict(false_rec) if laps else None, seconds=seconds)
-
-
-def analysed(spec: RunSpec, workdir: str | Path | None = None):
-    """(pipeline, run, AnalysisResult) of one run, recorded as bench/accuracy.py's
-    ``run_one`` does it."""
-    pipeline = load_pipeline(spec.circuit)
-    run = simulate_run(pipeline, laps=spec.laps, n_odometers=spec.odometers,
-                       sampling_mm=spec.sampling_mm, slip=spec.slip, seed=spec.seed)
-    records = golden.run(run.header, run.counts, run.imu)
-    with tempfile.TemporaryDirectory(dir=workdir) as tmp:
-        path = Path(tmp) / "run.img"
-        write_image(path, run.header, records)
-        image = read_image(path)
-    return pipeline, run, analyze(image, run.truth, None, plots=False)
 
 
 def run_one(spec: RunSpec, tolerance_m: float = TOLERANCE_M) -> FeatureRunMetrics:
