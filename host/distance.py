@@ -220,9 +220,18 @@ class Distances:
         cols = np.arange(self.n_odometers)[columns] if columns is not None \
             else np.arange(self.n_odometers)
         a, b, _ = rows.indices(self.n_samples)
-        out = np.empty((max(b - a, 0), len(cols)), np.int64)
-        for j, i in enumerate(cols):
-            out[:, j] = self._steps_column(int(i), rows)
+        b = max(a, b)
+        out = np.empty((b - a, len(cols)), np.int64)
+        if b == a or not len(cols):
+            return out
+        # the rows' counters of every column read at once (one pass over the records);
+        # differences in int32 wrap modulo 2**32 as in _steps_column
+        raw = self._long[max(a - 1, 0) : b][:, cols].astype(np.int32, copy=False)
+        if a == 0:
+            out[0] = raw[0]
+            np.subtract(raw[1:], raw[:-1], out=out[1:], dtype=np.int32, casting="unsafe")
+        else:
+            np.subtract(raw[1:], raw[:-1], out=out, dtype=np.int32, casting="unsafe")
         return out
 
     def displacement(self, rows: slice = slice(None), columns: np.ndarray | None = None

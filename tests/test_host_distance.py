@@ -230,3 +230,28 @@ def test_empty_records_give_zero_totals():
     assert d.n_samples == 0
     assert d.cnts_total_m == 0.0
     np.testing.assert_array_equal(d.cntl_total_m, [0.0, 0.0, 0.0])
+
+
+def test_steps_of_all_columns_at_once_are_the_steps_of_each_column():
+    """Rows and columns of the (M, N) steps read in one pass equal each column's own
+    steps, across counter wraps (int32 differences modulo 2**32)."""
+    from odoscope.host import format as fmt
+
+    n, m = 5, 3000
+    h = fmt.SessionHeader(n, 800, (80000.0,) * n, tuple(72.0 * i for i in range(n)), 0.1365)
+    rng = np.random.default_rng(5)
+    rec = np.zeros(m, h.record.dtype)
+    rec["sample_index"] = np.arange(m)
+    wide = np.cumsum(rng.integers(-2000, 4_000_000, (m, n)), axis=0) + 2**31 - 10**7
+    rec["long"] = ((wide + 2**31) % 2**32 - 2**31).astype(np.int32)  # wraps many times
+    d = distances(h, rec)
+    for rows in (slice(None), slice(0, 1), slice(1, 2), slice(17, 2500), slice(m - 1, m),
+                 slice(3, 3)):
+        for cols in (None, np.array([0, 3]), np.array([True, False, True, True, False])):
+            got = d.steps(rows, cols)
+            idx = np.arange(n)[cols] if cols is not None else np.arange(n)
+            want = np.zeros((len(range(*rows.indices(m))), len(idx)), np.int64)
+            for j, i in enumerate(idx):
+                want[:, j] = d._steps_column(int(i), rows)
+            assert got.dtype == np.int64 and np.array_equal(got, want), (rows, cols)
+    assert np.array_equal(d.displacement_m, np.diff(wide, axis=0, prepend=0) / 80000.0)
