@@ -473,7 +473,6 @@ def _find_features(
 
     # ---- 1. one-side events against the per-wheel model, block by block: the rows
     # with a low wheel, and the leading wheel's step of every row (for step 2)
-    kr0, phi0 = np.nan_to_num(kr), np.nan_to_num(phi)
 
     def model(a: int, b: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """(ratio, short, low, displacements) of rows a:b, each row from itself."""
@@ -481,8 +480,8 @@ def _find_features(
         if not np.all(np.isfinite(d)):
             raise ValueError("displacement_m must be finite")
         with np.errstate(invalid="ignore"):
-            expected = s0[a:b, None] * (1.0 - kr0[a:b, None]
-                                        * np.cos(theta[None, :] - phi0[a:b, None]))
+            expected = s0[a:b, None] * (1.0 - np.nan_to_num(kr[a:b])[:, None]
+                                        * np.cos(theta[None, :] - np.nan_to_num(phi[a:b])[:, None]))
             forward = (s0[a:b] > 0) & np.all(expected > 0, axis=1)
             ratio = np.where(forward[:, None], d / np.where(expected > 0, expected, 1.0),
                              1.0)
@@ -560,13 +559,15 @@ def _find_features(
             v = np.where(dt > 0, step / dt, np.nan)
         v[0] = np.nan  # from rest at arm
         v_ref = running_median(v, p.window)
-        prev = np.concatenate([[np.nan], v[:-1]])
-        nxt = np.concatenate([v[1:], [np.nan]])
         missing = v_ref * dt - step
         r = p.gap_speed_ratio
         with np.errstate(invalid="ignore"):
-            gap = ((v < r * v_ref) & (v < r * prev) & (v < r * nxt) & (missing >= p.min_gap_m)
-                   & (step > 0))
+            # slower than both neighbours (none before the first, none after the last)
+            gap = (v < r * v_ref) & (missing >= p.min_gap_m) & (step > 0)
+            gap[0] = False
+            gap[1:] &= v[1:] < r * v[:-1]
+            gap[-1] = False
+            gap[:-1] &= v[:-1] < r * v[1:]
         for j in np.flatnonzero(gap):
             conf = float(np.clip(1.0 - v[j] / (r * v_ref[j]), 0.0, 1.0))
             inb = bool(zone[j])
