@@ -66,6 +66,7 @@ from odoscope.host.format import Status
 from odoscope.host.fused_bends import FusedBendParams, gravity_referenced_elbows
 from odoscope.host.image import write_image
 from odoscope.host.reader import read_image
+from odoscope.host.truth import Truth
 from odoscope.sim import golden
 from odoscope.sim.pig import ODOMETER_RADIUS_M, SimRun, simulate_run
 from odoscope.sim.pipeline import Pipeline, load_pipeline
@@ -352,6 +353,12 @@ def analysed(spec: RunSpec, workdir: str | Path | None = None, *,
         write_image(path, run.header, records)
         image = read_image(path)
     return pipeline, run, analyze(image, run.truth, None, plots=False)
+
+
+def analyse(spec: RunSpec) -> tuple[AnalysisResult, Truth]:
+    """(analysis with truth, truth) of one run (:func:`analysed`)."""
+    _, run, result = analysed(spec)
+    return result, run.truth
 
 
 def run_one(spec: RunSpec, workdir: str | Path | None = None) -> RunMetrics:

@@ -44,7 +44,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from accuracy import PAPER_CIRCUIT, RunSpec, analysed
+from accuracy import PAPER_CIRCUIT, RunSpec, analyse
 
 from odoscope.host.alignment import (
     Alignment,
@@ -111,14 +111,6 @@ class Row:
     beyond_max_m: float
     unaligned_max_m: float
     seconds: float
-
-
-def analyse(spec: RunSpec) -> tuple[AnalysisResult, Truth]:
-    """Simulate, record, write, decode and analyse one run as ``bench/accuracy.py``'s
-    ``run_one`` does (:func:`accuracy.analysed`); the analysis (with truth) and the
-    truth."""
-    _, run, result = analysed(spec)
-    return result, run.truth
 
 
 def _truth_time(truth: Truth, s_m: np.ndarray) -> np.ndarray:

@@ -43,7 +43,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from accuracy import PAPER_CIRCUIT, RANDOM_LENGTH_M, RunSpec, _pipeline, analysed
+from accuracy import PAPER_CIRCUIT, RANDOM_LENGTH_M, RunSpec, _pipeline, analyse
 
 from odoscope.host.analysis import AnalysisResult
 from odoscope.host.centreline import (
@@ -85,14 +85,6 @@ class Row:
     closure_cross_max_m: float
     closure_vertical_max_m: float
     seconds: float
-
-
-def analyse(spec: RunSpec) -> tuple[AnalysisResult, Truth]:
-    """Simulate, record, write, decode and analyse one run as ``bench/accuracy.py``'s
-    ``run_one`` does (:func:`accuracy.analysed`); the analysis (with truth) and the
-    truth."""
-    _, run, result = analysed(spec)
-    return result, run.truth
 
 
 def _run_name(spec: RunSpec) -> str:
