@@ -558,3 +558,14 @@ def test_compare_two_runs_of_one_line(two_runs, tmp_path, capsys):
     assert main(["compare", str(two_runs[0]), str(tmp_path / "none.img")]) == 2
     assert capsys.readouterr().err == \
         f"odoscope: error: {tmp_path / 'none.img'}: no such image\n"
+
+
+def test_analyze_options_reach_the_analysis(two_runs, tmp_path, capsys):
+    out = tmp_path / "plain"
+    assert main(["analyze", str(two_runs[0]), "-o", str(out), "--no-progress", "--no-creep",
+                 "--bend-detector", "median", "--samples", "none"]) == 0
+    rep = json.loads((out / "report.json").read_text())
+    assert rep["chainage"]["source"] == "bend-corrected" and rep["creep_scale"] is None
+    assert rep["bends"]["detector"] == "median"
+    assert not (out / "samples.csv").exists() and not (out / "samples.npz").exists()
+    assert "creep-corrected" not in capsys.readouterr().out
