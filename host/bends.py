@@ -55,6 +55,7 @@ __all__ = [
     "circular_mean_deg",
     "detect_bends",
     "detector_median",
+    "heading_vectors",
     "match_bends",
     "plausible",
     "running_median",
@@ -308,10 +309,21 @@ def circular_mean_deg(angles_deg: np.ndarray, weights: np.ndarray | None = None)
     return 0.0 if mean >= 360.0 else mean
 
 
-def _headings(yaw_deg: np.ndarray, pitch_deg: np.ndarray) -> np.ndarray:
-    """Unit vectors (M, 3) of the tool axis from yaw and pitch (degrees)."""
-    y, p = np.radians(yaw_deg), np.radians(pitch_deg)
-    return np.stack([np.cos(p) * np.cos(y), np.cos(p) * np.sin(y), np.sin(p)], axis=1)
+def heading_vectors(yaw_deg: np.ndarray, pitch_deg: np.ndarray) -> np.ndarray:
+    """Unit tool axis (M, 3) in the ENU frame from MTi-30 yaw and pitch (degrees; ZYX
+    Euler, pitch positive nose down, so the axis' z is ``-sin(pitch)``)."""
+    y = np.radians(np.asarray(yaw_deg, np.float64))
+    p = np.radians(np.asarray(pitch_deg, np.float64))
+    if y.ndim != 1 or p.shape != y.shape:
+        return np.stack([np.cos(p) * np.cos(y), np.cos(p) * np.sin(y), -np.sin(p)], axis=1)
+    # the same values, each column written in place (no stack of whole-run temporaries)
+    out = np.empty((len(y), 3))
+    cp = np.cos(p)
+    np.multiply(cp, np.cos(y), out=out[:, 0])
+    np.multiply(cp, np.sin(y), out=out[:, 1])
+    del cp
+    np.negative(np.sin(p), out=out[:, 2])
+    return out
 
 
 def _turn_deg(u: np.ndarray, valid: np.ndarray, a: int, b: int, params: BendParams
@@ -392,7 +404,7 @@ def detect_bends(
     sidx = np.arange(m) if sample_index is None else np.asarray(sample_index)
     imu = yaw_deg is not None and pitch_deg is not None
     if imu:
-        u = _headings(np.asarray(yaw_deg, np.float64), np.asarray(pitch_deg, np.float64))
+        u = heading_vectors(yaw_deg, pitch_deg)
         valid = np.all(np.isfinite(u), axis=1)
         if imu_valid is not None:
             valid &= np.asarray(imu_valid, bool)

@@ -68,7 +68,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from .bends import running_median
+from .bends import heading_vectors, running_median
 from .format import Status
 
 if TYPE_CHECKING:
@@ -242,14 +242,6 @@ def _count(name: str, value: object, lo: int) -> int:
     if isinstance(value, bool) or not isinstance(value, int) or value < lo:
         raise ValueError(f"{name} must be an integer >= {lo}, not {value!r}")
     return int(value)
-
-
-def heading_vectors(yaw_deg: np.ndarray, pitch_deg: np.ndarray) -> np.ndarray:
-    """Unit vectors (M, 3) of the tool axis from IMU yaw and pitch in degrees (east,
-    north, up)."""
-    y = np.radians(np.asarray(yaw_deg, dtype=np.float64))
-    p = np.radians(np.asarray(pitch_deg, dtype=np.float64))
-    return np.stack([np.cos(p) * np.cos(y), np.cos(p) * np.sin(y), np.sin(p)], axis=1)
 
 
 def clean_steps(result: AnalysisResult) -> np.ndarray:

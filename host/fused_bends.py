@@ -83,7 +83,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .bends import Bend, circular_mean_deg, plausible, running_median
+from .bends import Bend, circular_mean_deg, heading_vectors, plausible, running_median
 from .truth import Feature, Truth
 
 __all__ = [
@@ -142,23 +142,6 @@ def bend_type(direction_deg: float, tolerance_deg: float = 15.0) -> str:
         if abs((direction_deg - centre + 180.0) % 360.0 - 180.0) <= tolerance_deg:
             return name
     return "combined"
-
-
-def heading_vectors(yaw_deg: np.ndarray, pitch_deg: np.ndarray) -> np.ndarray:
-    """Unit tool axis (M, 3) in the ENU frame from MTi-30 yaw and pitch (degrees; ZYX
-    Euler, pitch positive nose down, so the axis' z is ``-sin(pitch)``)."""
-    y = np.radians(np.asarray(yaw_deg, np.float64))
-    p = np.radians(np.asarray(pitch_deg, np.float64))
-    if y.ndim != 1 or p.shape != y.shape:
-        return np.stack([np.cos(p) * np.cos(y), np.cos(p) * np.sin(y), -np.sin(p)], axis=1)
-    # the same values, each column written in place (no stack of whole-run temporaries)
-    out = np.empty((len(y), 3))
-    cp = np.cos(p)
-    np.multiply(cp, np.cos(y), out=out[:, 0])
-    np.multiply(cp, np.sin(y), out=out[:, 1])
-    del cp
-    np.negative(np.sin(p), out=out[:, 2])
-    return out
 
 
 def _gravity_direction_deg(t: np.ndarray, n: np.ndarray) -> float:
