@@ -311,11 +311,12 @@ def circular_mean_deg(angles_deg: np.ndarray, weights: np.ndarray | None = None)
 
 def heading_vectors(yaw_deg: np.ndarray, pitch_deg: np.ndarray) -> np.ndarray:
     """Unit tool axis (M, 3) in the ENU frame from MTi-30 yaw and pitch (degrees; ZYX
-    Euler, pitch positive nose down, so the axis' z is ``-sin(pitch)``)."""
+    Euler, pitch positive nose down, so the axis' z is ``-sin(pitch)``); other shapes of
+    equal yaw and pitch give the axis along a last dimension of 3."""
     y = np.radians(np.asarray(yaw_deg, np.float64))
     p = np.radians(np.asarray(pitch_deg, np.float64))
     if y.ndim != 1 or p.shape != y.shape:
-        return np.stack([np.cos(p) * np.cos(y), np.cos(p) * np.sin(y), -np.sin(p)], axis=1)
+        return np.stack([np.cos(p) * np.cos(y), np.cos(p) * np.sin(y), -np.sin(p)], axis=-1)
     # the same values, each column written in place (no stack of whole-run temporaries)
     out = np.empty((len(y), 3))
     cp = np.cos(p)

@@ -52,6 +52,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from .bends import heading_vectors
 from .format import Status
 
 if TYPE_CHECKING:
@@ -104,9 +105,9 @@ def _num(v: float) -> float | None:
 
 def tool_axis(yaw_deg: np.ndarray, pitch_deg: np.ndarray) -> np.ndarray:
     """Unit vectors (M, 3) of the tool axis in ENU from ZYX yaw and pitch (degrees):
-    ``(cos p cos y, cos p sin y, -sin p)`` (positive pitch: nose down)."""
-    y, p = np.radians(yaw_deg), np.radians(pitch_deg)
-    return np.stack([np.cos(p) * np.cos(y), np.cos(p) * np.sin(y), -np.sin(p)], axis=-1)
+    ``(cos p cos y, cos p sin y, -sin p)`` (positive pitch: nose down); the analysis'
+    one definition, :func:`odoscope.host.bends.heading_vectors`."""
+    return heading_vectors(yaw_deg, pitch_deg)
 
 
 def _steps_euler(length: np.ndarray, yaw0: np.ndarray, yaw1: np.ndarray, p0: np.ndarray,
